@@ -1,0 +1,1 @@
+"""asefilm.analysis: MDAnalysis analysis classes on saved H5MD trajectories."""

@@ -1,0 +1,89 @@
+"""Per-agent updates of the overdamped integrator and cheap state checks."""
+import math
+
+import numpy as np
+
+from .._numba import JIT, dual, njit, prange
+
+
+@dual
+def euler_velocities(u, L, F, M, zeta_t, c):
+    """Velocities (um/s) and angular velocities (1/s), ``F/(c zeta_t)`` and
+    ``M_perp / (c zeta_t L^3/12)``; zero spin for L = 0."""
+    n = u.shape[0]
+    v = np.empty((n, 3))
+    w = np.empty((n, 3))
+    for i in prange(n):
+        mn = M[i, 0] * u[i, 0] + M[i, 1] * u[i, 1] + M[i, 2] * u[i, 2]
+        zr = c * zeta_t[i] * L[i] ** 3 / 12.0
+        for a in range(3):
+            v[i, a] = F[i, a] / (c * zeta_t[i])
+            w[i, a] = (M[i, a] - mn * u[i, a]) / zr if zr > 0.0 else 0.0
+    return v, w
+
+
+@dual
+def step_displacements(v, w, L, dt):
+    """Largest distance a point of each rod moves in one step, ``(|v| + |w| L/2) dt``."""
+    n = v.shape[0]
+    d = np.empty(n)
+    for i in prange(n):
+        vv = math.sqrt(v[i, 0] ** 2 + v[i, 1] ** 2 + v[i, 2] ** 2)
+        ww = math.sqrt(w[i, 0] ** 2 + w[i, 1] ** 2 + w[i, 2] ** 2)
+        d[i] = (vv + 0.5 * L[i] * ww) * dt
+    return d
+
+
+@dual
+def advance(x, u, v, w, dt):
+    """In place: ``x += v dt`` and rotate ``u`` by ``w dt`` exactly (Rodrigues),
+    then renormalise."""
+    n = x.shape[0]
+    for i in prange(n):
+        for a in range(3):
+            x[i, a] += v[i, a] * dt
+        tx = w[i, 0] * dt
+        ty = w[i, 1] * dt
+        tz = w[i, 2] * dt
+        ang = math.sqrt(tx * tx + ty * ty + tz * tz)
+        if ang > 0.0:
+            kx = tx / ang
+            ky = ty / ang
+            kz = tz / ang
+            ux, uy, uz = u[i, 0], u[i, 1], u[i, 2]
+            ca = math.cos(ang)
+            sa = math.sin(ang)
+            kd = kx * ux + ky * uy + kz * uz
+            cx = ky * uz - kz * uy
+            cy = kz * ux - kx * uz
+            cz = kx * uy - ky * ux
+            ux2 = ux * ca + cx * sa + kx * kd * (1 - ca)
+            uy2 = uy * ca + cy * sa + ky * kd * (1 - ca)
+            uz2 = uz * ca + cz * sa + kz * kd * (1 - ca)
+            nrm = math.sqrt(ux2 * ux2 + uy2 * uy2 + uz2 * uz2)
+            u[i, 0] = ux2 / nrm
+            u[i, 1] = uy2 / nrm
+            u[i, 2] = uz2 / nrm
+
+
+@njit(**JIT)
+def first_invalid(x, u, L, is_cell):
+    """Index of the first agent with a non-finite position or director, a
+    cell director off unit length by more than 1e-6, or a negative or
+    non-finite length; -1 if all are valid.  Second value: the reason code
+    (0 position, 1 director, 2 length)."""
+    n = x.shape[0]
+    for i in range(n):
+        for a in range(3):
+            if not math.isfinite(x[i, a]):
+                return i, 0
+        s = 0.0
+        for a in range(3):
+            if not math.isfinite(u[i, a]):
+                return i, 1
+            s += u[i, a] * u[i, a]
+        if is_cell[i] and abs(math.sqrt(s) - 1.0) > 1e-6:
+            return i, 1
+        if not (L[i] >= 0.0) or not math.isfinite(L[i]):
+            return i, 2
+    return -1, -1

@@ -1,0 +1,180 @@
+"""Model parameters of asefilm, with the paper's defaults, validated once.
+
+All values are in asefilm units (um, s, pN; see :mod:`asefilm.units`).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field, fields
+
+__all__ = ["Parameters", "DOUBLING_TIME_S", "ParameterError"]
+
+#: mean doubling time of the paper, 45 min, in s
+DOUBLING_TIME_S = 45.0 * 60.0
+
+
+class ParameterError(ValueError):
+    """A model parameter is outside its allowed range."""
+
+
+def _gamma0_default(R=0.8, Lmax=3.6, T=DOUBLING_TIME_S):
+    L0 = Lmax / 2 - R
+    return math.log((10 * R + 6 * L0) / (4 * R + 3 * L0)) / T
+
+
+def _meta(unit, doc, low=None, high=None, low_open=True, high_open=True):
+    return {"unit": unit, "doc": doc, "low": low, "high": high,
+            "low_open": low_open, "high_open": high_open}
+
+
+@dataclass(frozen=True)
+class Parameters:
+    """Every model parameter of the rod-cell model (paper, supplementary text).
+
+    The object is immutable and validated on construction; an invalid value
+    raises :class:`ParameterError` naming the field, the value and the
+    allowed range.  Use :meth:`replace` to derive a modified copy and
+    :meth:`to_dict` / :meth:`from_dict` to serialise it.
+
+    Parameters
+    ----------
+    R : float, um
+        Cell radius (matrix shell included). Paper: 0.8.
+    Rc : float, um
+        Hard-core radius, ``0 < Rc < R``. Paper: 0.5.
+    Lmax : float, um
+        Cylinder length at division; daughters start at
+        ``L0 = Lmax/2 - R``, so ``Lmax > 2 R``. Paper: 3.6.
+    E0 : float, Pa
+        Soft-shell contact stiffness, eq. (1). Paper: 300.
+    Ec : float, Pa
+        Hard-core contact stiffness, eq. (1), ``Ec >= E0``. Paper: 3e4.
+    eta0 : float, pN s/um
+        Ambient drag, eq. (13); rotational drag ``eta0 L^3/12``, eq. (14).
+        Paper: 2e-6 Pa s m = 2.
+    gamma0 : float, 1/s
+        Mean volume growth rate. Default ``ln(14/6.2)/2700 s`` = 3.018e-4,
+        so that a cell born at L0 divides after the paper's 45 min.
+    gamma_spread : float
+        Relative standard deviation of the growth rate,
+        ``gamma ~ N(gamma0, gamma_spread*gamma0)`` clipped positive. Paper: 0.2.
+    noise_force : float
+        Amplitude of the random force per step in units of ``E0 R^2``. Paper: 1e-7.
+    noise_torque : float
+        Amplitude of the random moment per step in units of ``E0 R^3``. Paper: 1e-7.
+    """
+
+    R: float = field(default=0.8, metadata=_meta("um", "cell radius", 0.0))
+    Rc: float = field(default=0.5, metadata=_meta("um", "hard-core radius", 0.0))
+    Lmax: float = field(default=3.6, metadata=_meta("um", "division length", 0.0))
+    E0: float = field(default=300.0, metadata=_meta("Pa", "soft-shell stiffness", 0.0))
+    Ec: float = field(default=3.0e4, metadata=_meta("Pa", "hard-core stiffness", 0.0))
+    eta0: float = field(default=2.0, metadata=_meta("pN s/um", "ambient drag", 0.0))
+    gamma0: float = field(default_factory=_gamma0_default,
+                          metadata=_meta("1/s", "mean growth rate", 0.0))
+    gamma_spread: float = field(default=0.2, metadata=_meta(
+        "1", "relative spread of growth rates", 0.0, 1.0, low_open=False))
+    noise_force: float = field(default=1e-7, metadata=_meta(
+        "E0 R^2", "random force amplitude", 0.0, 1.0, low_open=False))
+    noise_torque: float = field(default=1e-7, metadata=_meta(
+        "E0 R^3", "random moment amplitude", 0.0, 1.0, low_open=False))
+
+    def __post_init__(self):
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise ParameterError(
+                    f"Parameters.{f.name} must be a real number, got {v!r} "
+                    f"of type {type(v).__name__}")
+            v = float(v)
+            object.__setattr__(self, f.name, v)
+            m = f.metadata
+            if not math.isfinite(v):
+                raise ParameterError(
+                    f"Parameters.{f.name} must be finite, got {v!r}")
+            lo, hi = m["low"], m["high"]
+            bad = False
+            if lo is not None and (v <= lo if m["low_open"] else v < lo):
+                bad = True
+            if hi is not None and (v >= hi if m["high_open"] else v > hi):
+                bad = True
+            if bad:
+                lb = "(" if m["low_open"] else "["
+                rb = ")" if m["high_open"] else "]"
+                rng = f"{lb}{lo}, {hi if hi is not None else 'inf'}{rb}"
+                raise ParameterError(
+                    f"Parameters.{f.name} ({m['doc']}, {m['unit']}) = {v!r} is "
+                    f"outside the allowed range {rng}")
+        if not self.Rc < self.R:
+            raise ParameterError(
+                f"Parameters.Rc = {self.Rc!r} must be smaller than "
+                f"Parameters.R = {self.R!r} (0 < Rc < R)")
+        if not self.Lmax > 2 * self.R:
+            raise ParameterError(
+                f"Parameters.Lmax = {self.Lmax!r} must exceed 2 R = "
+                f"{2 * self.R!r} so that daughters have L0 = Lmax/2 - R > 0 "
+                f"(Lmax > 2 L0 > 0)")
+        if not self.Ec >= self.E0:
+            raise ParameterError(
+                f"Parameters.Ec = {self.Ec!r} must be at least "
+                f"Parameters.E0 = {self.E0!r} (the core is stiffer than the shell)")
+
+    # derived quantities -------------------------------------------------
+    @property
+    def L0(self) -> float:
+        """Daughter length ``Lmax/2 - R`` (um)."""
+        return self.Lmax / 2 - self.R
+
+    @property
+    def shell(self) -> float:
+        """Overlap at which eq. (1) switches to the hard core, ``R - Rc`` (um)."""
+        return self.R - self.Rc
+
+    @property
+    def doubling_time(self) -> float:
+        """``ln((10R + 6L0)/(4R + 3L0))/gamma0`` (s), the paper's formula."""
+        return math.log((10 * self.R + 6 * self.L0) / (4 * self.R + 3 * self.L0)) / self.gamma0
+
+    @property
+    def force_noise_amplitude(self) -> float:
+        """Random force per component and step, ``noise_force E0 R^2`` (pN)."""
+        return self.noise_force * self.E0 * self.R**2
+
+    @property
+    def torque_noise_amplitude(self) -> float:
+        """Random moment per component and step, ``noise_torque E0 R^3`` (pN um)."""
+        return self.noise_torque * self.E0 * self.R**3
+
+    # serialisation ------------------------------------------------------
+    def to_dict(self) -> dict:
+        """Plain dict of every field (floats), for files and JSON."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Parameters":
+        """Inverse of :meth:`to_dict`; unknown keys are an error."""
+        if not isinstance(d, dict):
+            raise TypeError(f"Parameters.from_dict expects a dict, got {type(d).__name__}")
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ParameterError(
+                f"unknown parameter name(s) {unknown}; allowed: {sorted(names)}")
+        return cls(**{k: float(v) for k, v in d.items()})
+
+    def replace(self, **changes) -> "Parameters":
+        """A validated copy with some fields changed (typos are errors)."""
+        names = {f.name for f in fields(self)}
+        unknown = sorted(set(changes) - names)
+        if unknown:
+            raise ParameterError(
+                f"unknown parameter name(s) {unknown}; allowed: {sorted(names)}")
+        return dataclasses.replace(self, **changes)
+
+    @classmethod
+    def describe(cls) -> list[tuple[str, float, str, str]]:
+        """(name, default, unit, description) of every field, for docs."""
+        p = cls()
+        return [(f.name, getattr(p, f.name), f.metadata["unit"], f.metadata["doc"])
+                for f in fields(cls)]
