@@ -3,7 +3,10 @@
 Public names::
 
     from asefilm import Parameters, BiofilmCalculator, OverdampedDynamics, make_cells
+    from asefilm import H5MDWriter, read_frame, write_extxyz
 """
+import importlib
+
 from . import units
 from .agents import CELL, GEL, make_cells
 from .calculator import BiofilmCalculator
@@ -14,6 +17,20 @@ from . import scenes
 
 __version__ = "0.1.0"
 
+# names served from modules imported on first use (h5py and friends load late)
+_LAZY = {
+    "H5MDWriter": "asefilm.h5md",
+    "read_frame": "asefilm.h5md",
+    "write_extxyz": "asefilm.extxyz",
+}
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'asefilm' has no attribute {name!r}")
+
+
 __all__ = ["Parameters", "ParameterError", "BiofilmCalculator", "OverdampedDynamics",
            "SimulationUnstable", "Growth", "make_cells", "scenes", "units", "CELL", "GEL",
-           "__version__"]
+           "__version__", *_LAZY]
