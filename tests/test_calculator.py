@@ -1,0 +1,312 @@
+"""Physics of the cell-cell contacts: derivatives, conservation laws, geometry cases."""
+import numpy as np
+import pytest
+
+from asefilm import BiofilmCalculator, Parameters, make_cells
+from asefilm.reference import cellcell_reference, hertz_reference
+from helpers import dense_rods, pair, rotation_matrix
+
+P = Parameters()
+A = P.E0 * np.sqrt(P.R)
+B = P.Ec * np.sqrt(P.R)
+DC = P.R - P.Rc
+
+
+def energy(atoms):
+    return atoms.get_potential_energy()
+
+
+def test_dense_configuration_is_nontrivial():
+    atoms = dense_rods()
+    atoms.get_forces()
+    calc = atoms.calc
+    assert calc.stats["contacts"] > 40
+    # some contacts reach the hard core
+    _, F, _, _ = cellcell_reference(atoms.positions, atoms.arrays["director"],
+                                    atoms.arrays["length"], P)
+    assert np.abs(F).max() > 2.5 * A * DC**1.5
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_forces_are_minus_energy_gradient(seed):
+    atoms = dense_rods(seed=seed)
+    F = atoms.get_forces()
+    h = 1e-6
+    x0 = atoms.positions.copy()
+    num = np.zeros_like(F)
+    for i in range(len(atoms)):
+        for a in range(3):
+            x = x0.copy()
+            x[i, a] += h
+            atoms.positions = x
+            ep = energy(atoms)
+            x[i, a] -= 2 * h
+            atoms.positions = x
+            em = energy(atoms)
+            num[i, a] = -(ep - em) / (2 * h)
+    atoms.positions = x0
+    # central differences: error ~ h^2 U''' with U''' ~ A delta^-1/2 at the
+    # smallest overlaps, plus round-off eps*U/h; 1e-6 of the largest force covers both
+    scale = np.abs(F).max()
+    np.testing.assert_allclose(num, F, atol=1e-6 * scale)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_torques_are_minus_energy_derivative_under_rotation(seed):
+    atoms = dense_rods(seed=seed)
+    T = atoms.calc.get_property("torques", atoms)
+    u0 = atoms.arrays["director"].copy()
+    h = 1e-6
+    num = np.zeros_like(T)
+    for i in range(len(atoms)):
+        for a in range(3):
+            axis = np.eye(3)[a]
+            for sgn in (1, -1):
+                u = u0.copy()
+                u[i] = rotation_matrix(axis, sgn * h) @ u0[i]
+                atoms.arrays["director"] = u
+                e = energy(atoms)
+                num[i, a] += -sgn * e / (2 * h)
+    atoms.arrays["director"] = u0
+    scale = np.abs(T).max()
+    np.testing.assert_allclose(num, T, atol=1e-6 * scale)
+    # torques are normal to the directors
+    np.testing.assert_allclose(np.einsum("ij,ij->i", T, u0), 0, atol=1e-12 * scale)
+
+
+def test_newton_third_law_and_angular_momentum():
+    atoms = dense_rods(n=80, box=8.0, seed=3)
+    F = atoms.get_forces()
+    T = atoms.calc.get_property("torques", atoms)
+    scale = np.abs(F).max()
+    np.testing.assert_allclose(F.sum(axis=0), 0, atol=1e-12 * scale * len(atoms))
+    L = np.cross(atoms.positions, F).sum(axis=0) + T.sum(axis=0)
+    np.testing.assert_allclose(L, 0, atol=1e-12 * scale * len(atoms) * 10)
+
+
+@pytest.mark.parametrize("seed", [0, 5, 7])
+def test_fast_kernel_matches_brute_force_reference(seed):
+    atoms = dense_rods(n=60, box=7.0, seed=seed)
+    E, F, T, W = cellcell_reference(atoms.positions, atoms.arrays["director"],
+                                    atoms.arrays["length"], P)
+    calc = atoms.calc
+    assert calc.get_potential_energy(atoms) == pytest.approx(E, rel=1e-12)
+    np.testing.assert_allclose(calc.get_forces(atoms), F, rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(calc.get_property("torques", atoms), T, rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(calc.get_property("virials", atoms), W, rtol=1e-10, atol=1e-10)
+
+
+def test_hertz_law_both_regimes_and_switch():
+    # two parallel rods side by side, aligned: a pure normal contact at overlap delta
+    for delta in [0.01, 0.1, DC - 1e-9, DC, DC + 1e-9, 0.35, 0.5]:
+        atoms = pair([0, 2 * P.R - delta, 0], [1, 0, 0], [1, 0, 0], 2.0, 2.0)
+        F = atoms.get_forces()
+        if delta <= DC:
+            expect = 2.5 * P.E0 * P.R**0.5 * delta**1.5
+        else:
+            expect = 2.5 * (P.E0 * P.R**0.5 * DC**1.5 + P.Ec * P.R**0.5 * (delta - DC) ** 1.5)
+        assert F[1, 1] == pytest.approx(expect, rel=1e-9)
+        assert F[0, 1] == pytest.approx(-expect, rel=1e-9)
+        assert hertz_reference(delta, P.E0, P.Ec, P.R, P.Rc)[1] == pytest.approx(expect, rel=1e-9)
+    # continuity at the switch: force and energy
+    lo = hertz_reference(DC * (1 - 1e-9), P.E0, P.Ec, P.R, P.Rc)
+    hi = hertz_reference(DC * (1 + 1e-9), P.E0, P.Ec, P.R, P.Rc)
+    assert lo[0] == pytest.approx(hi[0], rel=1e-7)
+    assert lo[1] == pytest.approx(hi[1], rel=1e-7)
+
+
+def f_of(delta):
+    return hertz_reference(delta, P.E0, P.Ec, P.R, P.Rc)[1]
+
+
+def test_collinear_cap_to_cap():
+    L = 2.0
+    delta = 0.2
+    atoms = pair([L + 2 * P.R - delta, 0, 0], [1, 0, 0], [1, 0, 0], L, L)
+    F = atoms.get_forces()
+    T = atoms.calc.get_property("torques", atoms)
+    np.testing.assert_allclose(F[0], [-f_of(delta), 0, 0], rtol=1e-12)
+    np.testing.assert_allclose(F[1], [f_of(delta), 0, 0], rtol=1e-12)
+    np.testing.assert_allclose(T, 0, atol=1e-14)
+    # antiparallel directors give the same contact
+    atoms = pair([L + 2 * P.R - delta, 0, 0], [1, 0, 0], [-1, 0, 0], L, L)
+    np.testing.assert_allclose(atoms.get_forces()[1], [f_of(delta), 0, 0], rtol=1e-12)
+
+
+def test_short_daughters_and_spheres():
+    # two very short rods (L = 0.05 and 0) touching end-on at an angle
+    delta = 0.15
+    atoms = pair([0, 0, 0.025 + 2 * P.R - delta], [0, 0, 1], [1, 0, 0], 0.05, 0.0,
+                 x1=(0, 0, 0))
+    F = atoms.get_forces()
+    T = atoms.calc.get_property("torques", atoms)
+    np.testing.assert_allclose(F[1], [0, 0, f_of(delta)], rtol=1e-10)
+    np.testing.assert_allclose(T, 0, atol=1e-12)
+    # a short rod touching the side of a long one off centre: torque on the long one only
+    atoms = pair([1.0, 2 * P.R - delta, 0], [0, 1, 0], [1, 0, 0], 0.0 + 1e-3, 3.0)
+    atoms.positions[1] = [0.7, 0, 0]
+    atoms.positions[0] = [0, 0, 0]
+    atoms = make_cells([[0.7, 0, 0], [0, 2 * P.R - delta, 0]], [[1, 0, 0], [0, 1, 0]],
+                       [3.0, 0.0])
+    atoms.calc = BiofilmCalculator()
+    T = atoms.calc.get_property("torques", atoms)
+    F = atoms.get_forces()
+    np.testing.assert_allclose(F[1], [0, f_of(delta), 0], rtol=1e-10)
+    # arm of the long rod: from its centre (0.7) to x = 0 -> -0.7 x; torque = arm x F
+    np.testing.assert_allclose(T[0], np.cross([-0.7, 0, 0], F[0]), rtol=1e-10)
+    np.testing.assert_allclose(T[1], 0, atol=1e-14)
+
+
+def test_exactly_parallel_rods_have_no_spurious_torque():
+    delta = 0.1
+    # side by side and aligned: no torque at all
+    atoms = pair([0, 2 * P.R - delta, 0], [1, 0, 0], [1, 0, 0], 3.0, 3.0)
+    T = atoms.calc.get_property("torques", atoms)
+    np.testing.assert_allclose(T, 0, atol=1e-14)
+    # offset by 1.0 along the axis: contact at the middle of the overlap
+    atoms = pair([1.0, 2 * P.R - delta, 0], [1, 0, 0], [-1, 0, 0], 3.0, 3.0)
+    F = atoms.get_forces()
+    T = atoms.calc.get_property("torques", atoms)
+    # overlap of [-1.5, 1.5] and [-0.5, 2.5] is [-0.5, 1.5], middle 0.5
+    np.testing.assert_allclose(T[0], np.cross([0.5, 0, 0], F[0]), rtol=1e-12)
+    np.testing.assert_allclose(T[1], np.cross([-0.5, 0, 0], F[1]), rtol=1e-12)
+    np.testing.assert_allclose(F[1], [0, f_of(delta), 0], rtol=1e-12)
+
+
+def test_crossing_rods():
+    delta = 0.25
+    # crossing at both centres
+    atoms = pair([0, 0, 2 * P.R - delta], [1, 0, 0], [0, 1, 0], 3.0, 3.0)
+    F = atoms.get_forces()
+    T = atoms.calc.get_property("torques", atoms)
+    np.testing.assert_allclose(F[1], [0, 0, f_of(delta)], rtol=1e-12)
+    np.testing.assert_allclose(T, 0, atol=1e-14)
+    # crossing 0.8 from the centre of rod 0 and 0.3 from that of rod 1
+    atoms = pair([0.8, -0.3, 2 * P.R - delta], [1, 0, 0], [0, 1, 0], 3.0, 3.0)
+    F = atoms.get_forces()
+    T = atoms.calc.get_property("torques", atoms)
+    np.testing.assert_allclose(F[1], [0, 0, f_of(delta)], rtol=1e-12)
+    np.testing.assert_allclose(T[0], np.cross([0.8, 0, 0], [0, 0, -f_of(delta)]), rtol=1e-12)
+    np.testing.assert_allclose(T[1], np.cross([0, 0.3, 0], [0, 0, f_of(delta)]), rtol=1e-12)
+
+
+def test_intersecting_axes_give_finite_forces():
+    atoms = pair([0, 0, 0], [1, 0, 0], [0, 1, 0], 2.0, 2.0)
+    F = atoms.get_forces()
+    assert np.all(np.isfinite(F))
+    assert np.linalg.norm(F[0]) == pytest.approx(f_of(2 * P.R), rel=1e-12)
+    np.testing.assert_allclose(F.sum(axis=0), 0, atol=1e-12)
+
+
+def test_rigid_motion_invariance():
+    atoms = dense_rods(n=50, seed=11)
+    e0 = atoms.get_potential_energy()
+    F0 = atoms.get_forces()
+    T0 = atoms.calc.get_property("torques", atoms)
+    W0 = atoms.calc.get_property("virials", atoms)
+    S0 = atoms.get_stress()
+    Q = rotation_matrix([0.3, -0.5, 0.8], 1.1)
+    shift = np.array([12.3, -4.0, 7.7])
+    b = make_cells(atoms.positions @ Q.T + shift, atoms.arrays["director"] @ Q.T,
+                   atoms.arrays["length"])
+    b.calc = BiofilmCalculator()
+    assert b.get_potential_energy() == pytest.approx(e0, rel=1e-12)
+    scale = np.abs(F0).max()
+    np.testing.assert_allclose(b.get_forces(), F0 @ Q.T, atol=1e-10 * scale)
+    np.testing.assert_allclose(b.calc.get_property("torques", b), T0 @ Q.T, atol=1e-10 * scale)
+    W1 = b.calc.get_property("virials", b)
+    np.testing.assert_allclose(W1, Q @ W0 @ Q.T, atol=1e-10 * np.abs(W0).max())
+    # the mean stress tensor rotates as a tensor
+    from asefilm.calculator import voigt_from_tensor
+
+    def full(v):
+        return np.array([[v[0], v[5], v[4]], [v[5], v[1], v[3]], [v[4], v[3], v[2]]])
+    np.testing.assert_allclose(b.get_stress(), voigt_from_tensor(Q @ full(S0) @ Q.T),
+                               atol=1e-10 * np.abs(S0).max())
+
+
+def test_virial_and_stress_conventions():
+    atoms = dense_rods(n=40, seed=2)
+    calc = atoms.calc
+    W = calc.get_property("virials", atoms)
+    F = atoms.get_forces()
+    T = calc.get_property("torques", atoms)
+    # sum of per-agent virials is the total virial -sum x_i (x) F_i
+    np.testing.assert_allclose(W.sum(axis=0), -np.einsum("ia,ib->ab", atoms.positions, F),
+                               atol=1e-9 * np.abs(W).max())
+    # the antisymmetric part of each W_i is its contact torque
+    vec = np.stack([W[:, 1, 2] - W[:, 2, 1], W[:, 2, 0] - W[:, 0, 2], W[:, 0, 1] - W[:, 1, 0]], 1)
+    np.testing.assert_allclose(vec, T, atol=1e-10 * np.abs(T).max())
+    # repulsive contacts: compressive (negative trace) stress
+    assert np.trace(W.sum(axis=0)) < 0
+    V = calc.agent_volumes(atoms)
+    s = calc.get_property("stresses", atoms)
+    np.testing.assert_allclose(s[:, 0], W[:, 0, 0] / V)
+    np.testing.assert_allclose(s[:, 3], 0.5 * (W[:, 1, 2] + W[:, 2, 1]) / V)
+    np.testing.assert_allclose(atoms.get_stress(), (s * V[:, None]).sum(0) / V.sum())
+
+
+def test_cache_sees_director_and_length_changes():
+    atoms = pair([0, 1.5, 0], [1, 0, 0], [1, 0, 0], 2.0, 2.0)
+    f0 = atoms.get_forces().copy()
+    u = atoms.arrays["director"].copy()
+    u[1] = [0, 1, 0]  # now pointing at rod 0: overlap 2R - 0.5
+    atoms.arrays["director"] = u
+    f1 = atoms.get_forces()
+    assert not np.allclose(f0, f1)
+    E1 = atoms.get_potential_energy()
+    atoms.arrays["length"][1] = 3.0  # in-place change of a custom array
+    E2 = atoms.get_potential_energy()
+    ref = cellcell_reference(atoms.positions, atoms.arrays["director"], atoms.arrays["length"], P)[0]
+    assert E2 == pytest.approx(ref, rel=1e-12)
+    assert E1 != E2
+
+
+def test_neighbour_list_skin_and_rebuild():
+    atoms = dense_rods(n=60, seed=4)
+    calc = atoms.calc
+    atoms.get_forces()
+    assert calc.stats["builds"] == 1
+    rng = np.random.default_rng(0)
+    # small moves (end points < skin/2): no rebuild, still exact
+    for _ in range(3):
+        atoms.positions = atoms.positions + rng.uniform(-1, 1, (len(atoms), 3)) * 0.02
+        F = atoms.get_forces()
+        _, Fr, _, _ = cellcell_reference(atoms.positions, atoms.arrays["director"],
+                                         atoms.arrays["length"], P)
+        np.testing.assert_allclose(F, Fr, rtol=1e-10, atol=1e-10)
+    assert calc.stats["builds"] == 1
+    # a move beyond skin/2 rebuilds
+    p = atoms.positions.copy()
+    p[0] += [calc.skin, 0, 0]
+    atoms.positions = p
+    F = atoms.get_forces()
+    assert calc.stats["builds"] == 2
+    _, Fr, _, _ = cellcell_reference(atoms.positions, atoms.arrays["director"],
+                                     atoms.arrays["length"], P)
+    np.testing.assert_allclose(F, Fr, rtol=1e-10, atol=1e-10)
+    # a change of N rebuilds whatever depends on N
+    b = atoms[:30]
+    b.calc = calc
+    F = b.get_forces()
+    _, Fr, _, _ = cellcell_reference(b.positions, b.arrays["director"], b.arrays["length"], P)
+    np.testing.assert_allclose(F, Fr, rtol=1e-10, atol=1e-10)
+    assert calc.stats["builds"] == 3
+
+
+def test_parallel_kernel_matches_serial():
+    from asefilm.kernels.cellcell import cellcell_forces
+    from asefilm.kernels.neighbors import build_half_list, chunk_bounds
+    atoms = dense_rods(n=200, box=11.0, seed=9)
+    x = atoms.positions
+    u = atoms.arrays["director"]
+    h = 0.5 * atoms.arrays["length"]
+    r = atoms.arrays["radius"]
+    o1, n1 = build_half_list.serial(x, u, h, r, 0.4)
+    o2, n2 = build_half_list.parallel(x, u, h, r, 0.4)
+    assert np.array_equal(o1, o2) and np.array_equal(n1, n2)
+    res1 = cellcell_forces.serial(x, u, h, r, A, B, DC, o1, n1, chunk_bounds(o1, 1), True)
+    res2 = cellcell_forces.parallel(x, u, h, r, A, B, DC, o1, n1, chunk_bounds(o1, 4), True)
+    for a, b in zip(res1[:4], res2[:4]):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+    assert res1[4] == res2[4]

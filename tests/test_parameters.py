@@ -1,0 +1,59 @@
+import math
+
+import pytest
+
+from asefilm import ParameterError, Parameters, units
+
+
+def test_paper_defaults():
+    p = Parameters()
+    assert (p.R, p.Rc, p.Lmax, p.E0, p.Ec, p.eta0) == (0.8, 0.5, 3.6, 300.0, 3.0e4, 2.0)
+    assert p.L0 == pytest.approx(1.0)
+    assert p.gamma_spread == 0.2
+    # the paper's doubling time, 45 min, from its formula
+    assert p.doubling_time == pytest.approx(2700.0, rel=1e-12)
+    assert p.gamma0 == pytest.approx(math.log(14 / 6.2) / 2700, rel=1e-12)
+    assert p.force_noise_amplitude == pytest.approx(1e-7 * 300 * 0.64)
+    assert p.torque_noise_amplitude == pytest.approx(1e-7 * 300 * 0.512)
+
+
+def test_units_from_si():
+    assert 2e-6 * units.Pa_s_m == pytest.approx(2.0)          # eta0
+    assert 1.2e-1 * units.N_per_m == pytest.approx(1.2e5)     # k_r upper end
+    assert 30 * units.kPa == pytest.approx(3e4)
+    assert 1e-18 * units.J == pytest.approx(1.0)
+
+
+def test_dict_round_trip():
+    p = Parameters(E0=500.0, Rc=0.4)
+    q = Parameters.from_dict(p.to_dict())
+    assert q == p
+    assert set(p.to_dict()) == {"R", "Rc", "Lmax", "E0", "Ec", "eta0", "gamma0",
+                                "gamma_spread", "noise_force", "noise_torque"}
+
+
+@pytest.mark.parametrize("kw, msg", [
+    ({"R": -1.0}, "Parameters.R (cell radius, um) = -1.0 is outside the allowed range (0.0, inf)"),
+    ({"E0": float("nan")}, "Parameters.E0 must be finite, got nan"),
+    ({"Rc": 0.9}, "Parameters.Rc = 0.9 must be smaller than Parameters.R = 0.8 (0 < Rc < R)"),
+    ({"Lmax": 1.5}, "Parameters.Lmax = 1.5 must exceed 2 R = 1.6 so that daughters have "
+                    "L0 = Lmax/2 - R > 0 (Lmax > 2 L0 > 0)"),
+    ({"Ec": 100.0}, "Parameters.Ec = 100.0 must be at least Parameters.E0 = 300.0 "
+                    "(the core is stiffer than the shell)"),
+    ({"gamma_spread": 1.5}, "Parameters.gamma_spread (relative spread of growth rates, 1) = 1.5 "
+                            "is outside the allowed range [0.0, 1.0)"),
+    ({"eta0": "2"}, "Parameters.eta0 must be a real number, got '2' of type str"),
+])
+def test_invalid_values_are_named(kw, msg):
+    with pytest.raises(ParameterError) as exc:
+        Parameters(**kw)
+    assert str(exc.value) == msg
+
+
+def test_unknown_names_are_errors():
+    with pytest.raises(ParameterError, match=r"unknown parameter name\(s\) \['E_0'\]"):
+        Parameters().replace(E_0=1.0)
+    with pytest.raises(ParameterError, match=r"unknown parameter name\(s\) \['foo'\]"):
+        Parameters.from_dict({"foo": 1.0})
+    with pytest.raises(TypeError):
+        Parameters(E_0=1.0)
