@@ -1,0 +1,459 @@
+"""Cell-substrate contact, adhesion and friction, eq. (7)-(12), (15)-(16), and
+gel-substrate contact and adhesion, in closed form.
+
+The substrate is the rigid plane ``z = 0``, agents live above it.
+
+Cell-substrate
+--------------
+A rod of centre ``x``, unit director ``n``, half length ``h = L/2`` and
+radius ``R`` overlaps the plane by ``delta(s) = R - (x_z + s n_z) = c - b s``
+at the axis coordinate ``-h <= s <= h`` (``c = R - x_z``, ``b = n_z``); the
+weight of the printed formulas is ``w = |n_par|^2 = 1 - n_z^2``.  The energy
+is eq. (7) and (10) as printed, over the overlapping part ``delta > 0``::
+
+    E = E0 R^(1/2) int [R^(1/2) w delta^2 + 4/3 (1 - w) delta^(3/2)] ds
+        - Sigma0 int [R^(1/2) w delta^(1/2) + pi R (1 - w) H(delta)] ds
+
+(pN um with lengths in um).  As printed, the first elastic term has one more
+length than the second (``E0 R delta^2 ds`` is pN um^2, ``E0 R^(1/2)
+delta^(3/2) ds`` is pN um); it is implemented literally with lengths in um,
+so its weight against the second term depends on the unit of length.
+In the vertical limit (``w = 0``, partial contact) with tip overlap ``D``::
+
+    E = 8/15 E0 R^(1/2) D^(5/2) - Sigma0 pi R D,
+
+Hertz's sphere on a plane with contact area ``pi R D``.
+
+Because ``delta(s)`` is linear in ``s``, every integral is a closed-form
+function of the overlaps at the two ends of the contact interval
+(:func:`_bernstein`, exact to round-off, with a convergent series when the two
+overlaps are close, i.e. ``n_z -> 0``, so nothing is divided by ``n_z``).
+Force and torque are the exact derivatives of ``E(c, b)``:
+``F = (dE/dc) z`` and ``M = -(dE/db) n x z``, where ``dE/db`` includes
+
+* the derivative of the weights ``w = 1 - b^2`` and ``1 - w`` (a torque that
+  the printed moments (9) and (12) omit: ``M += 2 b (dE/dw) n x z``);
+* the motion of the detachment point ``s0`` (``delta(s0) = 0``) through the
+  Heaviside term.  This gives the force ``-Sigma0 pi R (1 - w)/|n_z| z
+  = -Sigma0 pi R |n_z| z`` and the moment ``-s0 n x z Sigma0 pi R |n_z|``
+  *only while ``s0`` lies inside the rod*; eq. (11) and (12) print the
+  factor ``(1 - w)`` without the ``1/|n_z|`` and apply the force term also
+  when the whole rod is in contact (then the exact derivative is zero).
+
+The elastic force (8) and the first terms of (11), (12) agree with the exact
+derivatives (up to the reversed integration limits printed in (8)-(9)).
+
+Friction
+--------
+Eq. (15)-(16), ``f(s) = -eta1 a(s)/R P u(s)`` with ``P = I - z z``,
+``u(s) = u + omega x (s n)`` and ``a(s)`` the integrand of eq. (10), is linear
+in ``(u, omega)``: ``(F, M) = -Z (u, omega)`` with the symmetric positive
+semi-definite 6x6 matrix ``Z = eta1/R int a(s) B(s)^T P B(s) ds``,
+``B(s) = [I, -s [n]x]``, built from ``m_k = int s^k a(s) ds``, k = 0, 1, 2.
+
+Gel-substrate
+-------------
+``E = E1 R_gel^(1/2) delta^(5/2) - Sigma1 pi R_gel delta``,
+``delta = R_gel - z > 0``; ``F_z = 5/2 E1 R_gel^(1/2) delta^(3/2) -
+Sigma1 pi R_gel`` (the adhesion jumps to ``-Sigma1 pi R_gel`` on contact,
+as the printed law implies).
+
+Virials
+-------
+``W = int (x(s) - x_i) (x) dF(s)``, the Love-Weber virial of the distributed
+contact force, with ``x(s) - x_i = s n - (R - delta(s)/2) z`` the middle of
+the overlap below the axis point ``s``.  It equals ``(x_c - x_i) (x) F`` for
+the force-weighted contact point ``x_c`` and stays defined when the net force
+vanishes.  Its antisymmetric part is the moment of the force distribution,
+not the weight-derivative torque above.
+"""
+import math
+
+import numpy as np
+
+from .._numba import JIT, dual, njit, prange
+
+__all__ = ["cell_substrate_forces", "substrate_friction_matrices",
+           "substrate_friction_virial", "gel_substrate_forces",
+           "cell_substrate", "friction_matrices", "gel_substrate"]
+
+#: below this relative difference of the end overlaps the series is used
+_SERIES_EPS = 0.5
+
+
+@njit(**JIT)
+def _bernstein(p, x, y):
+    """``Q_k = int_0^1 t^k ((1-t) x + t y)^p dt`` for k = 0, 1, 2.
+
+    ``x, y >= 0`` (not both zero), ``p > -1``.  Around the larger end point
+    ``g`` with ``e = (small - g)/g`` in [-1, 0]: the binomial series
+    ``g^p sum_m C(p, m) e^m/(k+m+1)`` for ``|e| <= 1/2`` (terms fall like
+    ``2^-m``), else the antiderivative, whose cancellation is then bounded
+    by a factor ``2^(k+1)``.
+    """
+    if x >= y:
+        g = x
+        sm = y
+        swap = False
+    else:
+        g = y
+        sm = x
+        swap = True
+    if g <= 0.0:
+        return 0.0, 0.0, 0.0
+    e = (sm - g) / g
+    if e >= -_SERIES_EPS:
+        gp = g ** p
+        coef = 1.0
+        q0 = 0.0
+        q1 = 0.0
+        q2 = 0.0
+        for m in range(400):
+            q0 += coef / (m + 1)
+            q1 += coef / (m + 2)
+            q2 += coef / (m + 3)
+            coef *= (p - m) / (m + 1) * e
+            if abs(coef) < 1e-18:
+                break
+        q0 *= gp
+        q1 *= gp
+        q2 *= gp
+    else:
+        d = sm - g
+        a1 = p + 1.0
+        a2 = p + 2.0
+        a3 = p + 3.0
+        i0 = (sm ** a1 - g ** a1) / a1
+        i1 = (sm ** a2 - g ** a2) / a2
+        i2 = (sm ** a3 - g ** a3) / a3
+        # int (lam - g)^k lam^p dlam / d^(k+1)
+        q0 = i0 / d
+        q1 = (i1 - g * i0) / (d * d)
+        q2 = (i2 - 2.0 * g * i1 + g * g * i0) / (d * d * d)
+    if swap:
+        return q0, q0 - q1, q0 - 2.0 * q1 + q2
+    return q0, q1, q2
+
+
+@njit(**JIT)
+def _interval(c, b, h):
+    """Contact interval of ``delta(s) = c - b s`` > 0 on ``[-h, h]``.
+
+    Returns (sa, ell, da, db, kind): start, length, overlaps at both ends and
+    kind 0 (no contact), 1 (whole rod), 2 (lower end s = -h in contact, the
+    detachment point ``s0 = sa + ell`` inside), 3 (upper end in contact,
+    ``s0 = sa``).
+    """
+    dm = c + b * h
+    dp = c - b * h
+    if dm > 0.0 and dp > 0.0:
+        return -h, 2.0 * h, dm, dp, 1
+    if dm <= 0.0 and dp <= 0.0:
+        return 0.0, 0.0, 0.0, 0.0, 0
+    if dm > 0.0:  # b > 0
+        ell = min(dm / b, 2.0 * h)
+        return -h, ell, dm, 0.0, 2
+    ell = min(dp / (-b), 2.0 * h)
+    return h - ell, ell, 0.0, dp, 3
+
+
+@njit(**JIT)
+def _moments(p, sa, ell, da, db):
+    """``int s^k delta^p ds`` over the interval, k = 0, 1, 2."""
+    q0, q1, q2 = _bernstein(p, da, db)
+    j = ell * q0
+    k = ell * (sa * q0 + ell * q1)
+    m = ell * (sa * sa * q0 + 2.0 * sa * ell * q1 + ell * ell * q2)
+    return j, k, m
+
+
+@njit(**JIT)
+def substrate_one(z, nz, h, R, E0, Sigma0):
+    """Closed-form contact integrals of one rod.
+
+    Returns ``(touch, E, dEdc, dEdb, sf, df, m0, m1, m2)``: whether it
+    touches, the energy (pN um), ``dE/dc = F_z`` (pN), the total
+    ``dE/db`` (pN um; torque ``-dEdb n x z``), ``sf = int s f ds`` and
+    ``df = int delta f ds`` of the force density ``f`` (pN um), and the
+    friction moments ``m_k = int s^k a(s) ds`` (um^(k+2)).
+    """
+    c = R - z
+    b = nz
+    w = 1.0 - b * b
+    if w < 0.0:
+        w = 0.0
+    v = 1.0 - w
+    sa, ell, da, db, kind = _interval(c, b, h)
+    if kind == 0 or ell <= 0.0:
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    sR = math.sqrt(R)
+    A = E0 * sR
+    piR = math.pi * R
+    J2, K2, M2 = _moments(2.0, sa, ell, da, db)
+    J32, K32, M32 = _moments(1.5, sa, ell, da, db)
+    J1, K1, M1 = _moments(1.0, sa, ell, da, db)
+    J12, K12, M12 = _moments(0.5, sa, ell, da, db)
+    Jm, Km, Mm = _moments(-0.5, sa, ell, da, db)
+    sb = sa + ell
+    H0 = ell
+    H1 = 0.5 * (sb * sb - sa * sa)
+    H2 = (sb * sb * sb - sa * sa * sa) / 3.0
+    # boundary terms of the Heaviside part, (1 - w) d ell/dc and (1 - w) d ell/db
+    if kind == 1:
+        bc = 0.0
+        bb = 0.0
+    else:
+        s0 = sb if kind == 2 else sa
+        bc = abs(b)          # (1 - w)/|b|
+        bb = -s0 * abs(b)    # -(1 - w) s0/|b|
+    E = A * (sR * w * J2 + 4.0 / 3.0 * v * J32) - Sigma0 * (sR * w * J12 + piR * v * H0)
+    dEdc = A * (2.0 * sR * w * J1 + 2.0 * v * J12) - Sigma0 * (0.5 * sR * w * Jm + piR * bc)
+    dEdb_w = -A * (2.0 * sR * w * K1 + 2.0 * v * K12) + Sigma0 * 0.5 * sR * w * Km \
+        - Sigma0 * piR * bb
+    dEdw = A * (sR * J2 - 4.0 / 3.0 * J32) - Sigma0 * (sR * J12 - piR * H0)
+    dEdb = dEdb_w - 2.0 * b * dEdw
+    sf = -dEdb_w
+    df = A * (2.0 * sR * w * J2 + 2.0 * v * J32) - 0.5 * Sigma0 * sR * w * J12
+    m0 = sR * w * J12 + piR * v * H0
+    m1 = sR * w * K12 + piR * v * H1
+    m2 = sR * w * M12 + piR * v * H2
+    return True, E, dEdc, dEdb, sf, df, m0, m1, m2
+
+
+@dual
+def cell_substrate_forces(x, u, h, r, E0, Sigma0, want_virial):
+    """Cell-substrate energies, forces, torques and virials, eq. (7)-(12).
+
+    Parameters
+    ----------
+    x, u : (N, 3) float64
+        Centres (um) and unit directors of the rods.
+    h, r : (N,) float64, um
+        Half lengths ``L/2`` and radii.
+    E0 : float, Pa
+        Contact stiffness of eq. (7).
+    Sigma0 : float, pN/um
+        Adhesion energy density of eq. (10).
+    want_virial : bool
+        Compute the (N, 3, 3) virial (module docstring).
+
+    Returns
+    -------
+    energy (N,) pN um, forces (N, 3) pN, torques (N, 3) pN um,
+    virial (N, 3, 3) pN um (shape (0, 3, 3) unless ``want_virial``),
+    touching (N,) bool.
+    """
+    n = x.shape[0]
+    nv = n if want_virial else 0
+    E = np.zeros(n)
+    F = np.zeros((n, 3))
+    T = np.zeros((n, 3))
+    W = np.zeros((nv, 3, 3))
+    touch = np.zeros(n, np.bool_)
+    for i in prange(n):
+        t, e, fz, dEdb, sf, df, m0, m1, m2 = substrate_one(
+            x[i, 2], u[i, 2], h[i], r[i], E0, Sigma0)
+        if not t:
+            continue
+        touch[i] = True
+        E[i] = e
+        F[i, 2] = fz
+        # M = -dE/db (n x z), n x z = (n_y, -n_x, 0)
+        T[i, 0] = -dEdb * u[i, 1]
+        T[i, 1] = dEdb * u[i, 0]
+        if want_virial:
+            for a in range(3):
+                W[i, a, 2] = sf * u[i, a]
+            W[i, 2, 2] += -r[i] * fz + 0.5 * df
+    return E, F, T, W, touch
+
+
+@njit(**JIT)
+def _fill_friction(Z, i, scale, m0, m1, m2, nx, ny, nz):
+    # P = diag(1, 1, 0); N = [n]x
+    N = ((0.0, -nz, ny), (nz, 0.0, -nx), (-ny, nx, 0.0))
+    for a in range(3):
+        Z[i, a, a] = scale * m0 if a < 2 else 0.0
+    for a in range(3):
+        for k in range(3):
+            # Z_uw = -m1 P N, Z_wu = m1 N P
+            puw = -m1 * N[a][k] if a < 2 else 0.0
+            Z[i, a, 3 + k] = scale * puw
+            Z[i, 3 + k, a] = scale * puw
+            # Z_ww = -m2 N P N = m2 sum_{q<2} N[q][a] N[q][k]
+            acc = 0.0
+            for q in range(2):
+                acc += N[q][a] * N[q][k]
+            Z[i, 3 + a, 3 + k] = scale * m2 * acc
+
+
+@dual
+def substrate_friction_matrices(x, u, h, r, eta1):
+    """Substrate friction matrices of eq. (15)-(16).
+
+    Parameters
+    ----------
+    x, u : (N, 3) float64
+        Centres (um) and unit directors.
+    h, r : (N,) float64, um
+        Half lengths and radii.
+    eta1 : float, Pa s
+        Substrate friction coefficient.
+
+    Returns
+    -------
+    Z : (N, 6, 6) float64
+        ``[[Z_uu, Z_uw], [Z_wu, Z_ww]]`` with ``F = -Z_uu u - Z_uw omega``
+        (pN), ``M = -Z_wu u - Z_ww omega`` (pN um); blocks in pN s/um,
+        pN s, pN s, pN s um.  Symmetric positive semi-definite; zero for
+        cells off the substrate.
+    """
+    n = x.shape[0]
+    Z = np.zeros((n, 6, 6))
+    for i in prange(n):
+        t, e, fz, dEdb, sf, df, m0, m1, m2 = substrate_one(
+            x[i, 2], u[i, 2], h[i], r[i], 0.0, 0.0)
+        if t:
+            _fill_friction(Z, i, eta1 / r[i], m0, m1, m2, u[i, 0], u[i, 1], u[i, 2])
+    return Z
+
+
+@dual
+def substrate_friction_virial(x, u, h, r, eta1, vel, omega):
+    """Viscous virial ``int (s n) (x) f(s) ds`` of the friction of eq. (15).
+
+    ``vel`` (N, 3) um/s and ``omega`` (N, 3) 1/s are the centre velocities
+    and angular velocities; returns (N, 3, 3) pN um,
+    ``-eta1/R n (x) P [m1 u + m2 (omega x n)]`` with ``m_k = int s^k a ds``.
+    """
+    n = x.shape[0]
+    W = np.zeros((n, 3, 3))
+    for i in prange(n):
+        t, e, fz, dEdb, sf, df, m0, m1, m2 = substrate_one(
+            x[i, 2], u[i, 2], h[i], r[i], 0.0, 0.0)
+        if not t:
+            continue
+        sc = eta1 / r[i]
+        # omega x n
+        ox = omega[i, 1] * u[i, 2] - omega[i, 2] * u[i, 1]
+        oy = omega[i, 2] * u[i, 0] - omega[i, 0] * u[i, 2]
+        gx = -sc * (m1 * vel[i, 0] + m2 * ox)
+        gy = -sc * (m1 * vel[i, 1] + m2 * oy)
+        for a in range(3):
+            W[i, a, 0] = u[i, a] * gx
+            W[i, a, 1] = u[i, a] * gy
+    return W
+
+
+@dual
+def gel_substrate_forces(x, r, E1, Sigma1, want_virial):
+    """Gel-substrate contact and adhesion.
+
+    Parameters
+    ----------
+    x : (N, 3) float64, um
+        Sphere centres.
+    r : (N,) float64, um
+        Sphere radii ``R_gel``; overlap ``delta = R_gel - z``.
+    E1 : float, Pa
+        Contact stiffness.
+    Sigma1 : float, pN/um
+        Adhesion energy density.
+    want_virial : bool
+        Virial ``-(R_gel - delta/2) F_z`` in the zz slot.
+
+    Returns
+    -------
+    energy (N,) pN um, forces (N, 3) pN, virial (N, 3, 3) pN um
+    (shape (0, 3, 3) unless ``want_virial``), touching (N,) bool.
+    """
+    n = x.shape[0]
+    nv = n if want_virial else 0
+    E = np.zeros(n)
+    F = np.zeros((n, 3))
+    W = np.zeros((nv, 3, 3))
+    touch = np.zeros(n, np.bool_)
+    for i in prange(n):
+        d = r[i] - x[i, 2]
+        if d <= 0.0:
+            continue
+        touch[i] = True
+        sr = math.sqrt(r[i])
+        sd = math.sqrt(d)
+        E[i] = E1 * sr * d * d * sd - Sigma1 * math.pi * r[i] * d
+        fz = 2.5 * E1 * sr * d * sd - Sigma1 * math.pi * r[i]
+        F[i, 2] = fz
+        if want_virial:
+            W[i, 2, 2] = -(r[i] - 0.5 * d) * fz
+    return E, F, W, touch
+
+
+# ---------------------------------------------------------------- wrappers
+def _as_array(name, a, shape_tail, n=None):
+    a = np.ascontiguousarray(a, dtype=np.float64)
+    if a.ndim != 1 + len(shape_tail) or a.shape[1:] != shape_tail or \
+            (n is not None and a.shape[0] != n):
+        want = ", ".join(["N" if n is None else str(n)] + [str(s) for s in shape_tail])
+        raise ValueError(f"{name} must have shape ({want}), got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} must be finite")
+    return a
+
+
+def _positive(name, v, unit, allow_zero=False):
+    v = float(v)
+    if not math.isfinite(v) or v < 0.0 or (v == 0.0 and not allow_zero):
+        rng = "[0, inf)" if allow_zero else "(0, inf)"
+        raise ValueError(f"{name} = {v!r} {unit} is outside the allowed range {rng}")
+    return v
+
+
+def _rods(positions, directors, lengths, radii):
+    x = _as_array("positions", positions, (3,))
+    n = len(x)
+    u = _as_array("directors", directors, (3,), n)
+    L = _as_array("lengths", lengths, (), n)
+    r = _as_array("radii", radii, (), n)
+    nrm = np.linalg.norm(u, axis=1)
+    if n and np.max(np.abs(nrm - 1.0)) > 1e-9:
+        k = int(np.argmax(np.abs(nrm - 1.0)))
+        raise ValueError(f"directors must be unit vectors (|n| - 1 within 1e-9), "
+                         f"got |n| = {nrm[k]!r} at index {k}")
+    if n and (np.min(L) < 0 or np.min(r) <= 0):
+        raise ValueError("lengths must be >= 0 and radii > 0 (um)")
+    return x, u, 0.5 * L, r
+
+
+def cell_substrate(positions, directors, lengths, radii, *, E0, Sigma0, want_virial=True):
+    """Validated wrapper of :func:`cell_substrate_forces` (lengths ``L``, not ``L/2``).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> e, f, t, w, touch = cell_substrate([[0, 0, 0.7]], [[1, 0, 0]], [2.0], [0.8],
+    ...                                    E0=300.0, Sigma0=0.0)
+    >>> round(float(f[0, 2]), 6)   # 2 E0 R (R - z) L
+    96.0
+    """
+    x, u, h, r = _rods(positions, directors, lengths, radii)
+    E0 = _positive("E0", E0, "Pa")
+    Sigma0 = _positive("Sigma0", Sigma0, "pN/um", allow_zero=True)
+    return cell_substrate_forces(len(x), x, u, h, r, E0, Sigma0, bool(want_virial))
+
+
+def friction_matrices(positions, directors, lengths, radii, *, eta1):
+    """Validated wrapper of :func:`substrate_friction_matrices`."""
+    x, u, h, r = _rods(positions, directors, lengths, radii)
+    eta1 = _positive("eta1", eta1, "Pa s", allow_zero=True)
+    return substrate_friction_matrices(len(x), x, u, h, r, eta1)
+
+
+def gel_substrate(positions, radii, *, E1, Sigma1, want_virial=True):
+    """Validated wrapper of :func:`gel_substrate_forces`."""
+    x = _as_array("positions", positions, (3,))
+    r = _as_array("radii", radii, (), len(x))
+    if len(r) and np.min(r) <= 0:
+        raise ValueError("radii must be > 0 (um)")
+    E1 = _positive("E1", E1, "Pa")
+    Sigma1 = _positive("Sigma1", Sigma1, "pN/um", allow_zero=True)
+    return gel_substrate_forces(len(x), x, r, E1, Sigma1, bool(want_virial))

@@ -1,0 +1,320 @@
+"""Cell-substrate (eq. 7-12), substrate friction (eq. 15-16) and gel-substrate."""
+import math
+
+import numpy as np
+import pytest
+
+from asefilm.kernels import substrate as S
+from asefilm.reference_confinement import (cell_substrate_reference, friction_reference,
+                                           gel_substrate_reference)
+
+E0, R, SIG = 300.0, 0.8, 10.0
+ETA1 = 2e5
+
+
+def unit(v):
+    v = np.asarray(v, float)
+    return v / np.linalg.norm(v)
+
+
+def rot(axis, ang):
+    a = unit(axis)
+    K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    return np.eye(3) + math.sin(ang) * K + (1 - math.cos(ang)) * K @ K
+
+
+def one(x, n, L, Sigma0=SIG, E0=E0, R=R):
+    e, f, t, w, touch = S.cell_substrate([x], [n], [L], [R], E0=E0, Sigma0=Sigma0)
+    return e[0], f[0], t[0], w[0], touch[0]
+
+
+def tilt(theta):
+    """Director at angle theta above the substrate plane, in the x-z plane."""
+    return np.array([math.cos(theta), 0.0, math.sin(theta)])
+
+
+# geometries: (centre height z, director, L); the finite-difference step is
+# 1e-6 um (rad) but at most 1e-3 of the smallest length scale of the contact
+CASES = {
+    "flat": (0.7, tilt(0.0), 2.0),
+    "tilted_partial": (0.9, tilt(0.3), 2.4),
+    "tilted_full": (0.62, tilt(0.05), 2.0),
+    "vertical": (0.8 + 1.0 - 0.15, tilt(math.pi / 2), 2.0),
+    "near_vertical": (1.6, unit([0.05, 0.02, 1.0]), 2.0),
+    "partly_lifted": (0.8, unit([1.0, 0.5, -0.2]), 3.0),
+    "nz_near_0_full": (0.7, unit([1.0, 0.3, 1e-9]), 2.0),
+    "nz_near_0_partial": (0.8 - 0.5e-5, unit([1.0, 0.0, 1e-5]), 2.0, 1e-8),
+    "nz_near_0_series_edge": (0.75, unit([1.0, 0.0, 0.0166]), 2.0),
+}
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_finite_differences(name):
+    """Force and torque are the exact derivatives of E(z, n).
+
+    Central differences: truncation ~ (eps/delta)^2 and round-off
+    ~ 1e-16 |E|/eps, both below 1e-6 of the force scale.
+    """
+    z, n, L, *eps = CASES[name]
+    eps = eps[0] if eps else 1e-6
+    x = np.array([0.3, -0.2, z])
+    e, f, t, w, touch = one(x, n, L)
+    assert touch
+    scale = np.abs(f).max() + np.abs(t).max()
+    fd_f = np.zeros(3)
+    for k in range(3):
+        d = np.zeros(3)
+        d[k] = eps
+        fd_f[k] = -(one(x + d, n, L)[0] - one(x - d, n, L)[0]) / (2 * eps)
+    fd_t = np.zeros(3)
+    for k in range(3):
+        ax = np.eye(3)[k]
+        ep = one(x, rot(ax, eps) @ n, L)[0]
+        em = one(x, rot(ax, -eps) @ n, L)[0]
+        fd_t[k] = -(ep - em) / (2 * eps)
+    np.testing.assert_allclose(f, fd_f, rtol=0, atol=2e-6 * scale)
+    np.testing.assert_allclose(t, fd_t, rtol=0, atol=2e-6 * scale)
+    assert f[0] == 0 and f[1] == 0 and t[2] == 0
+
+
+def test_against_quadrature_reference():
+    """Closed forms equal the printed integrals by adaptive quadrature
+    (relative accuracy 1e-12 requested) on random rods of every orientation."""
+    rng = np.random.default_rng(7)
+    n_rods = 60
+    u = rng.normal(size=(n_rods, 3))
+    u[:10, 2] *= 1e-4          # nearly flat
+    u[10:15, :2] *= 1e-3       # nearly vertical
+    u /= np.linalg.norm(u, axis=1)[:, None]
+    L = rng.uniform(0.3, 3.6, n_rods)
+    zmin = R - 0.3 - np.abs(u[:, 2]) * L / 2
+    z = rng.uniform(zmin, R + 0.3 + np.abs(u[:, 2]) * L / 2)
+    x = np.column_stack([rng.normal(size=n_rods), rng.normal(size=n_rods), z])
+    e, f, t, w, touch = S.cell_substrate(x, u, L, np.full(n_rods, R), E0=E0, Sigma0=SIG)
+    assert 30 < touch.sum() < n_rods
+    for i in range(n_rods):
+        er, fr, tr, wr = cell_substrate_reference(x[i], u[i], L[i], R, E0, SIG)
+        sc = abs(er) + np.abs(fr).max() + 1e-3
+        assert abs(e[i] - er) <= 1e-9 * sc
+        np.testing.assert_allclose(f[i], fr, rtol=0, atol=1e-9 * sc)
+        np.testing.assert_allclose(t[i], tr, rtol=0, atol=1e-9 * sc)
+        np.testing.assert_allclose(w[i], wr, rtol=0, atol=1e-9 * sc)
+        assert touch[i] == (er != 0.0)
+
+
+def test_vertical_limit_is_hertz_sphere_on_plane():
+    """w = 0 and tip overlap D: E = 8/15 E0 R^1/2 D^5/2 - Sigma0 pi R D,
+    F_z = 4/3 E0 R^1/2 D^3/2 - Sigma0 pi R, no torque."""
+    L, D = 2.0, 0.13
+    x = np.array([0.0, 0.0, R + L / 2 - D])
+    e, f, t, w, touch = one(x, [0, 0, 1.0], L)
+    assert e == pytest.approx(8 / 15 * E0 * R**0.5 * D**2.5 - SIG * math.pi * R * D, rel=1e-12)
+    assert f[2] == pytest.approx(4 / 3 * E0 * R**0.5 * D**1.5 - SIG * math.pi * R, rel=1e-12)
+    np.testing.assert_array_equal(t, 0.0)
+    # without adhesion the force-weighted contact point W[:, 2]/F_z lies in
+    # the overlap below the lower end: arms s - (R - delta(s)/2), s in [-h, -h + D]
+    e, f, t, w, touch = one(x, [0, 0, 1.0], L, Sigma0=0.0)
+    s_c, zc = w[0, 2] / f[2], w[2, 2] / f[2]
+    assert s_c == 0.0
+    assert -L / 2 - R + D / 2 < zc < -L / 2 - R + D
+
+
+def test_flat_closed_form():
+    """w = 1: E = L (E0 R delta^2 - Sigma0 R^1/2 delta^1/2), as printed (the
+    first term has one length more than an energy: lengths in um)."""
+    L, d = 2.0, 0.05
+    e, f, t, w, touch = one([0, 0, R - d], [1.0, 0, 0], L)
+    assert e == pytest.approx(L * (E0 * R * d**2 - SIG * R**0.5 * d**0.5), rel=1e-13)
+    assert f[2] == pytest.approx(L * (2 * E0 * R * d - 0.5 * SIG * R**0.5 * d**-0.5), rel=1e-13)
+    np.testing.assert_allclose(t, 0.0, atol=1e-12 * abs(f[2]))
+
+
+def test_printed_eq11_misses_detachment_factor():
+    """For a tilted rod touching with one end, the Heaviside force is
+    -Sigma0 pi R (1-w)/|n_z| (exact), the printed eq. (11) has no 1/|n_z|."""
+    th = 0.4
+    n = tilt(th)
+    L = 2.4
+    x = np.array([0, 0, R + math.sin(th) * L / 2 - 0.2])
+    f_ad = one(x, n, L)[1][2] - one(x, n, L, Sigma0=0.0)[1][2]
+    # the rest of eq. (11), by the reference quadrature with R^1/2 w term only
+    er, fr, _, _ = cell_substrate_reference(x, n, L, R, E0, SIG)
+    e0, f0, _, _ = cell_substrate_reference(x, n, L, R, E0, 0.0)
+    assert f_ad == pytest.approx(fr[2] - f0[2], rel=1e-10)
+    w = math.cos(th) ** 2
+    D = 0.2
+    # int 1/2 R^1/2 w delta^-1/2 ds = R^1/2 w D^1/2 / sin(th)
+    first = -SIG * R**0.5 * w * D**0.5 / math.sin(th)
+    exact = first - SIG * math.pi * R * (1 - w) / math.sin(th)
+    printed = first - SIG * math.pi * R * (1 - w)
+    assert f_ad == pytest.approx(exact, rel=1e-12)
+    assert abs(f_ad - printed) > 0.5 * abs(SIG * math.pi * R * (1 - w))
+
+
+def _relax(x, n, L, steps, dt, fixed_director=True, grow=0.0, Sigma0=SIG):
+    """Overdamped relaxation dx/dt = F (drag 1 pN s/um), optionally rotating
+    d n/dt = (T x n) (rotational drag 1 pN s um) and growing L about the
+    lower end (the tip stays in place)."""
+    x, n = np.array(x, float), unit(n)
+    for _ in range(steps):
+        e, f, t, w, touch = one(x, n, L, Sigma0=Sigma0)
+        x = x + dt * f
+        if not fixed_director:
+            n = rot(t, dt * np.linalg.norm(t)) @ n if np.linalg.norm(t) > 0 else n
+        if grow:
+            x = x + 0.5 * grow * dt * n
+            L = L + grow * dt
+    return x, n, L, one(x, n, L, Sigma0=Sigma0)
+
+
+def test_flat_rod_relaxes_to_adhesive_equilibrium():
+    """dE/d delta = 0: delta_eq = (Sigma0/(4 E0 R^1/2))^(2/3), with free rotation
+    (the flat rod feels no torque and stays flat)."""
+    d_eq = (SIG / (4 * E0 * R**0.5)) ** (2 / 3)
+    L = 2.0
+    for d0 in (0.2, 0.01):
+        x, n, _, (e, f, t, w, touch) = _relax([0, 0, R - d0], [1, 0, 0], L, 400, 1.5e-4,
+                                              fixed_director=False)
+        assert touch
+        assert R - x[2] == pytest.approx(d_eq, rel=1e-10)
+        np.testing.assert_array_equal(n, [1.0, 0, 0])
+
+
+def test_tilted_rod_relaxes_to_quartic_root():
+    """Director held at 20 degrees, one end in contact (tip overlap D):
+    dE/dD = 0 is A R^1/2 w q^4 + 4/3 A (1-w) q^3 - Sigma0 R^1/2 w q
+    - Sigma0 pi R (1-w) = 0 with q = D^1/2, A = E0 R^1/2."""
+    th = math.radians(20)
+    n, L = tilt(th), 2.4
+    w, A = math.cos(th) ** 2, E0 * R**0.5
+    q = np.roots([A * R**0.5 * w, 4 / 3 * A * (1 - w), 0.0, -SIG * R**0.5 * w,
+                  -SIG * math.pi * R * (1 - w)])
+    q = [r.real for r in q if abs(r.imag) < 1e-12 and r.real > 0]
+    assert len(q) == 1
+    D_eq = q[0] ** 2
+    assert D_eq < math.sin(th) * L        # only the lower end touches
+    x0 = [0, 0, R + math.sin(th) * L / 2 - 0.1]
+    x, _, _, (e, f, t, w_, touch) = _relax(x0, n, L, 3000, 1e-3)
+    D = R - (x[2] - math.sin(th) * L / 2)
+    assert D == pytest.approx(D_eq, rel=1e-9)
+    assert abs(f[2]) < 1e-9 * SIG
+
+
+def test_vertical_rod_keeps_contact_while_growing():
+    """A vertical cell that grows keeps its substrate contact and relaxes to
+    D_eq = (3 pi R^1/2 Sigma0/(4 E0))^(2/3) (Hertz + adhesion balance)."""
+    D_eq = (3 * math.pi * R**0.5 * SIG / (4 * E0)) ** (2 / 3)
+    L = 1.0
+    x0 = [0, 0, R + L / 2 - 0.05]
+    x, n, L1, (e, f, t, w, touch) = _relax(x0, [0, 0, 1.0], L, 6000, 2e-3,
+                                          fixed_director=False, grow=0.2)
+    assert L1 > 3.0
+    assert touch
+    D = R - (x[2] - L1 / 2)
+    # growth at 0.2 um/s against a contact stiffness ~ 2 E0 R^1/2 D^1/2 lags
+    # D by ~ (0.1 um/s)/(k/drag); the steady lag is 1e-4 of D_eq here
+    assert D == pytest.approx(D_eq, rel=1e-3)
+    np.testing.assert_array_equal(n, [0, 0, 1.0])
+    np.testing.assert_array_equal(t, 0.0)
+
+
+def test_friction_matrix_symmetric_psd_and_equal_to_quadrature():
+    rng = np.random.default_rng(3)
+    m = 25
+    u = rng.normal(size=(m, 3))
+    u[:4, 2] *= 1e-6
+    u[4:6, :2] = 0.0
+    u /= np.linalg.norm(u, axis=1)[:, None]
+    L = rng.uniform(0.5, 3.6, m)
+    z = rng.uniform(R - 0.2 - np.abs(u[:, 2]) * L / 2, R + np.abs(u[:, 2]) * L / 2)
+    x = np.column_stack([rng.normal(size=m), rng.normal(size=m), z])
+    r = np.full(m, R)
+    Zm = S.friction_matrices(x, u, L, r, eta1=ETA1)
+    vel = rng.normal(size=(m, 3))
+    om = rng.normal(size=(m, 3))
+    Wv = S.substrate_friction_virial(m, x, u, 0.5 * L, r, ETA1, vel, om)
+    touching = 0
+    for i in range(m):
+        Zi = Zm[i]
+        sc = np.abs(Zi).max() + 1e-300
+        np.testing.assert_allclose(Zi, Zi.T, rtol=0, atol=1e-14 * sc)
+        assert np.linalg.eigvalsh(Zi).min() >= -1e-12 * sc
+        F, M = -(Zi @ np.r_[vel[i], om[i]]).reshape(2, 3)
+        Fr, Mr, Wr = friction_reference(x[i], u[i], L[i], R, ETA1, vel[i], om[i])
+        s2 = np.abs(Fr).max() + np.abs(Mr).max() + 1e-300
+        np.testing.assert_allclose(F, Fr, rtol=0, atol=1e-9 * s2)
+        np.testing.assert_allclose(M, Mr, rtol=0, atol=1e-9 * s2)
+        np.testing.assert_allclose(Wv[i], Wr, rtol=0, atol=1e-9 * s2)
+        touching += np.abs(Fr).max() > 0
+    assert touching > 10
+
+
+def test_friction_flat_rod_closed_form():
+    """Flat rod, overlap d: a(s) = R^1/2 d^1/2, so Z_uu = eta1 L (d/R)^1/2 P and
+    the spin about z has Z_ww[z, z] = eta1 (d/R)^1/2 L^3/12."""
+    L, d = 2.0, 0.05
+    Zi = S.friction_matrices([[0, 0, R - d]], [[1.0, 0, 0]], [L], [R], eta1=ETA1)[0]
+    k = ETA1 * (d / R) ** 0.5
+    np.testing.assert_allclose(np.diag(Zi)[:3], [k * L, k * L, 0.0], rtol=1e-13)
+    assert Zi[5, 5] == pytest.approx(k * L**3 / 12, rel=1e-12)
+    assert Zi[3, 3] == 0.0   # spin about the axis: no sliding
+
+
+def test_gel_substrate():
+    """Energy, force (FD and printed law), virial, and the equilibrium
+    delta_eq = (Sigma1 pi R_gel^1/2/(5/2 E1))^(2/3)."""
+    E1, S1, Rg = 5e3, 50.0, 1.0
+    z = np.array([0.95, 0.7, 0.2, 1.2])
+    x = np.column_stack([np.zeros(4), np.zeros(4), z])
+    e, f, w, touch = S.gel_substrate(x, np.full(4, Rg), E1=E1, Sigma1=S1)
+    np.testing.assert_array_equal(touch, [True, True, True, False])
+    for i in range(4):
+        er, fr = gel_substrate_reference(z[i], Rg, E1, S1)
+        assert e[i] == pytest.approx(er, rel=1e-14, abs=0)
+        assert f[i, 2] == pytest.approx(fr, rel=1e-14, abs=0)
+        if touch[i]:
+            eps = 1e-6
+            ep = S.gel_substrate(x[i:i + 1] + [0, 0, eps], [Rg], E1=E1, Sigma1=S1)[0][0]
+            em = S.gel_substrate(x[i:i + 1] - [0, 0, eps], [Rg], E1=E1, Sigma1=S1)[0][0]
+            assert f[i, 2] == pytest.approx(-(ep - em) / (2 * eps), rel=1e-7)
+            assert w[i, 2, 2] == pytest.approx(-(Rg - (Rg - z[i]) / 2) * f[i, 2], rel=1e-14)
+    d_eq = (S1 * math.pi * Rg**0.5 / (2.5 * E1)) ** (2 / 3)
+    zz = np.array([[0, 0, Rg - 0.3]])
+    for _ in range(300):
+        zz = zz + 2e-5 * S.gel_substrate(zz, [Rg], E1=E1, Sigma1=S1)[1]
+    assert Rg - zz[0, 2] == pytest.approx(d_eq, rel=1e-10)
+
+
+def test_off_substrate_is_zero():
+    e, f, t, w, touch = one([0, 0, 5.0], tilt(0.3), 2.0)
+    assert not touch and e == 0 and not f.any() and not t.any() and not w.any()
+    Zi = S.friction_matrices([[0, 0, 5.0]], [tilt(0.3)], [2.0], [R], eta1=ETA1)
+    assert not Zi.any()
+
+
+def test_bernstein_branches_agree():
+    """Series and antiderivative agree where they meet (|e| = 1/2)."""
+    for p in (-0.5, 0.5, 1.0, 1.5, 2.0):
+        a = np.array(S._bernstein(p, 1.0, 0.5 + 1e-13))
+        b = np.array(S._bernstein(p, 1.0, 0.5 - 1e-13))
+        np.testing.assert_allclose(a, b, rtol=1e-12)
+        # swapped end points: int t^k ((1-t)x + t y)^p with t -> 1-t
+        c = np.array(S._bernstein(p, 0.3, 1.7))
+        d = np.array(S._bernstein(p, 1.7, 0.3))
+        np.testing.assert_allclose(c, [d[0], d[0] - d[1], d[0] - 2 * d[1] + d[2]], rtol=1e-13)
+
+
+def test_error_messages():
+    with pytest.raises(ValueError) as ei:
+        S.cell_substrate([[0, 0, 1.0]], [[1.0, 0, 0.1]], [2.0], [R], E0=E0, Sigma0=SIG)
+    assert str(ei.value) == ("directors must be unit vectors (|n| - 1 within 1e-9), "
+                             f"got |n| = {np.linalg.norm([1, 0, 0.1])!r} at index 0")
+    with pytest.raises(ValueError) as ei:
+        S.cell_substrate([[0, 0, 1.0]], [[1.0, 0, 0]], [2.0], [R], E0=E0, Sigma0=-1)
+    assert str(ei.value) == "Sigma0 = -1.0 pN/um is outside the allowed range [0, inf)"
+    with pytest.raises(ValueError) as ei:
+        S.cell_substrate([[0, 0, 1.0]], [[1.0, 0, 0]], [2.0, 1.0], [R], E0=E0, Sigma0=1)
+    assert str(ei.value) == "lengths must have shape (1), got (2,)"
+    with pytest.raises(ValueError) as ei:
+        S.gel_substrate([[0, 0, 1.0]], [1.0], E1=0.0, Sigma1=1)
+    assert str(ei.value) == "E1 = 0.0 Pa is outside the allowed range (0, inf)"
