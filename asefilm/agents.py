@@ -61,7 +61,7 @@ def _as_array(name, value, shape, n=None):
     if not np.all(np.isfinite(a)):
         bad = np.argwhere(~np.isfinite(a))[0]
         raise ValueError(f"{name} must be finite; entry {tuple(int(b) for b in bad)} "
-                         f"is {a[tuple(bad)]!r}")
+                         f"is {float(a[tuple(bad)])!r}")
     return a
 
 
@@ -123,14 +123,14 @@ def make_cells(positions, directors, lengths, params: Parameters | None = None, 
         if np.ndim(lengths) == 0 else _as_array("lengths", lengths, (None,), n)
     if not np.all(np.isfinite(lens)) or np.any(lens < 0):
         i = int(np.argmax(~np.isfinite(lens) | (lens < 0)))
-        raise ValueError(f"lengths must be finite and >= 0 um; length {i} is {lens[i]!r}")
+        raise ValueError(f"lengths must be finite and >= 0 um; length {i} is {float(lens[i])!r}")
     if growth_rates is None:
         rng = np.random.default_rng(seed)
         rates = draw_growth_rates(rng, n, params)
     else:
         rates = np.broadcast_to(np.asarray(growth_rates, dtype=np.float64), (n,)).copy()
         if not np.all(np.isfinite(rates)) or np.any(rates < 0):
-            raise ValueError(f"growth_rates must be finite and >= 0 1/s, got {rates}")
+            raise ValueError(f"growth_rates must be finite and >= 0 1/s, got {rates.tolist()}")
     ids = np.arange(n, dtype=np.int64) if cell_ids is None else np.asarray(cell_ids, np.int64)
     if ids.shape != (n,) or len(np.unique(ids)) != n or np.any(ids < 0):
         raise ValueError(f"cell_ids must be {n} unique non-negative integers, got {ids}")
@@ -228,7 +228,7 @@ def validate_agents(atoms: Atoms) -> None:
                          f"{d[i].tolist()} (norm {np.linalg.norm(d[i]):.6g})")
     if not np.all(np.isfinite(L)) or np.any(L < 0):
         i = int(np.argmax(~np.isfinite(L) | (L < 0)))
-        raise ValueError(f"lengths must be finite and >= 0 um; agent {i} has {L[i]!r}")
+        raise ValueError(f"lengths must be finite and >= 0 um; agent {i} has {float(L[i])!r}")
     if not np.all(np.isfinite(r)) or np.any(r <= 0):
         i = int(np.argmax(~np.isfinite(r) | (r <= 0)))
-        raise ValueError(f"radii must be finite and > 0 um; agent {i} has {r[i]!r}")
+        raise ValueError(f"radii must be finite and > 0 um; agent {i} has {float(r[i])!r}")

@@ -48,7 +48,9 @@ class BiofilmCalculator(Calculator):
     ``stresses`` (N, 6) Pa, ``sym(W_i)/V_i`` in ASE's Voigt order, positive in
     tension, and ``stress`` (6,) Pa, ``sym(sum W_i)/sum V_i``, the
     volume-weighted mean of ``stresses``.  The virial is only computed when
-    one of the last three is asked for.
+    one of the last three is asked for.  ``stiffness`` (N,) pN/um is the sum
+    over each agent's contacts of the normal and geometric contact stiffness,
+    used by the integrator to bound its step.
 
     Parameters
     ----------
@@ -63,7 +65,7 @@ class BiofilmCalculator(Calculator):
     """
 
     implemented_properties = ["energy", "free_energy", "energies", "forces",
-                              "torques", "virials", "stresses", "stress"]
+                              "torques", "virials", "stresses", "stress", "stiffness"]
     _virial_properties = ("virials", "stresses", "stress")
 
     def __init__(self, params: Parameters | None = None, *, skin: float = 0.4,
@@ -150,6 +152,7 @@ class BiofilmCalculator(Calculator):
         E = np.zeros(n)
         F = np.zeros((n, 3))
         T = np.zeros((n, 3))
+        K = np.zeros(n)
         W = np.zeros((n, 3, 3)) if want_virial else None
         self.stats["calls"] += 1
         if "cell_cell" in self.terms:
@@ -161,19 +164,21 @@ class BiofilmCalculator(Calculator):
             r = np.ascontiguousarray(atoms.arrays["radius"] if whole else atoms.arrays["radius"][idx])
             nl = self._neighbors(x, u, h, r, structural)
             sqR = np.sqrt(p.R)
-            e, f, t, w, nc = cellcell_forces(len(x), x, u, h, r, p.E0 * sqR, p.Ec * sqR, p.shell,
+            e, f, t, w, k, nc = cellcell_forces(len(x), x, u, h, r, p.E0 * sqR, p.Ec * sqR, p.shell,
                                              nl["offsets"], nl["nbr"], nl["bounds"], want_virial)
             self.stats["contacts"] = int(nc)
             if whole:
                 E += e
                 F += f
                 T += t
+                K += k
                 if want_virial:
                     W += w
             else:
                 E[idx] += e
                 F[idx] += f
                 T[idx] += t
+                K[idx] += k
                 if want_virial:
                     W[idx] += w
         self.results["energies"] = E
@@ -181,6 +186,7 @@ class BiofilmCalculator(Calculator):
         self.results["free_energy"] = self.results["energy"]
         self.results["forces"] = F
         self.results["torques"] = T
+        self.results["stiffness"] = K
         if want_virial:
             V = self.agent_volumes(atoms)
             self.results["virials"] = W

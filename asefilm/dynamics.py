@@ -35,9 +35,16 @@ class OverdampedDynamics(MolecularDynamics):
     ``c``.  ``c = growth_speedup >= 1`` multiplies every drag, i.e. growth is
     ``c`` times faster relative to mechanical relaxation than in the paper;
     ``c = 1`` is the paper's model.  The explicit step is first order in
-    ``dt`` and stable for ``dt < 2 c eta0 / k`` (``k`` the largest contact
-    stiffness, translation) and ``dt < 2 c eta0 L/(3k)`` (rotation of a rod of
-    length L).  Directors are advanced by an exact rotation (Rodrigues) and
+    ``dt`` and stable for ``dt lambda_max < 2``, with ``lambda_max`` the
+    largest eigenvalue of the mobility-weighted Hessian.  With
+    ``adaptive=True`` (default) each step is
+    ``dt = min(timestep, safety / max_i lambda_i)`` with the Gershgorin bound
+    ``lambda_i = 2 k_i (1 + 3/L_i) / (c eta0)`` (``k_i`` the summed contact
+    stiffness of agent i from the calculator's ``stiffness``; the ``3/L``
+    term is rotation, ``(L/2)^2 / (eta0 L^3/12)``), so that the step follows the
+    stiffest contact and a gradient flow decreases its energy monotonically;
+    with ``adaptive=False`` the step is ``timestep`` and stability is the
+    user's responsibility.  Directors are advanced by an exact rotation (Rodrigues) and
     stay unit.  Growth and division (:class:`asefilm.growth.Growth`) are a
     callback of every step.
 
@@ -56,6 +63,13 @@ class OverdampedDynamics(MolecularDynamics):
         ``c >= 1`` above.
     noise : bool
         Add the random force and moment.
+    adaptive : bool
+        Limit each step by the stability bound above.
+    safety : float
+        ``dt max(lambda_i) <= safety`` when adaptive (0 < safety <= 2).
+    min_timestep : float, s
+        An adaptive step below this stops the run with
+        :class:`SimulationUnstable` (default ``1e-6 timestep``).
     max_displacement : float, um
         A step that would move an agent farther than this stops the run
         with :class:`SimulationUnstable` (default ``(R - Rc)/2``, half the shell).
@@ -75,7 +89,8 @@ class OverdampedDynamics(MolecularDynamics):
     """
 
     def __init__(self, atoms, timestep, *, seed=0, growth=True, growth_speedup=1.0,
-                 noise=True, max_displacement=None, trajectory=None):
+                 noise=True, adaptive=True, safety=1.0, min_timestep=None,
+                 max_displacement=None, trajectory=None):
         timestep = float(timestep)
         if not (math.isfinite(timestep) and timestep > 0):
             raise ValueError(f"timestep must be a positive finite time in s, got {timestep!r}")
@@ -102,6 +117,18 @@ class OverdampedDynamics(MolecularDynamics):
         self.growth = growth
         self.growth_speedup = c
         self.noise = bool(noise)
+        self.adaptive = bool(adaptive)
+        safety = float(safety)
+        if not (0 < safety <= 2):
+            raise ValueError(f"safety must be in (0, 2], got {safety!r}")
+        self.safety = safety
+        self.min_timestep = 1e-6 * timestep if min_timestep is None else float(min_timestep)
+        if not (0 < self.min_timestep <= timestep):
+            raise ValueError(f"min_timestep must be in (0, timestep = {timestep}] s, "
+                             f"got {min_timestep!r}")
+        #: the last step actually taken (s)
+        self.last_dt = timestep
+        self._t_stop = None
         p = self.params
         self.max_displacement = 0.5 * p.shell if max_displacement is None else float(max_displacement)
         if not (self.max_displacement > 0):
@@ -113,7 +140,9 @@ class OverdampedDynamics(MolecularDynamics):
 
     def todict(self):
         return {"type": "overdamped-dynamics", "timestep": self.dt,
-                "growth_speedup": self.growth_speedup, "noise": self.noise}
+                "growth_speedup": self.growth_speedup, "noise": self.noise,
+                "adaptive": self.adaptive, "safety": self.safety,
+                "min_timestep": self.min_timestep}
 
     def get_time(self):
         """Growth time (s)."""
@@ -132,10 +161,12 @@ class OverdampedDynamics(MolecularDynamics):
         atoms = self.atoms
         calc = atoms.calc
         p = self.params
-        dt = self.dt
         F = calc.get_property("forces", atoms)
         M = calc.get_property("torques", atoms)
         N = len(atoms)
+        dt = self.stable_timestep() if self.adaptive else self.dt
+        if self._t_stop is not None:
+            dt = min(dt, self._t_stop - self.time)
         if self.noise:
             F += self.rng.normal(0.0, p.force_noise_amplitude, (N, 3))
             M += self.rng.normal(0.0, p.torque_noise_amplitude, (N, 3))
@@ -151,7 +182,27 @@ class OverdampedDynamics(MolecularDynamics):
         if self.growth is not None:
             self.ndivisions += self.growth(atoms, self.time, dt)
         self.time += dt
+        self.last_dt = dt
         atoms.info["time"] = self.time
+
+    def stable_timestep(self):
+        """The adaptive step (s): ``min(timestep, safety / max lambda_i)``."""
+        atoms = self.atoms
+        K = atoms.calc.get_property("stiffness", atoms)
+        L = atoms.arrays["length"]
+        if not len(K):
+            return self.dt
+        rot = np.where(L > 1e-6, 3.0 / np.maximum(L, 1e-6), 0.0)
+        lam = (2.0 * K * (1.0 + rot)).max() / (self.growth_speedup * self.params.eta0)
+        dt = self.dt if lam <= 0 else min(self.dt, self.safety / lam)
+        if dt < self.min_timestep:
+            i = int(np.argmax(K * (1.0 + rot)))
+            raise SimulationUnstable(
+                f"step {self.nsteps} (t = {self.time:.6g} s): the stable step {dt:.3g} s fell "
+                f"below min_timestep = {self.min_timestep:.3g} s; agent {i} (cell id "
+                f"{int(atoms.arrays['cell_id'][i])}) has contact stiffness {K[i]:.3g} pN/um "
+                f"(overlaps deep in the hard core).")
+        return dt
 
     def _check(self, F, M, v, w, dt):
         L = self.atoms.arrays["length"]
@@ -203,11 +254,19 @@ class OverdampedDynamics(MolecularDynamics):
         start = self.nsteps
         if self.nsteps == 0:
             self.call_observers()
+        self._t_stop = time  # the last step lands on the requested time
+        try:
+            return self._run_until(n_cells, time, max_steps, callback, start)
+        finally:
+            self._t_stop = None
+
+    def _run_until(self, n_cells, time, max_steps, callback, start):
         while True:
             if n_cells is not None and len(self.atoms) >= n_cells:
                 return "cells"
             if time is not None and self.time >= time - 1e-9 * self.dt:
                 return "time"
+
             if max_steps is not None and self.nsteps - start >= max_steps:
                 return "steps"
             self.step()

@@ -307,6 +307,6 @@ def test_parallel_kernel_matches_serial():
     assert np.array_equal(o1, o2) and np.array_equal(n1, n2)
     res1 = cellcell_forces.serial(x, u, h, r, A, B, DC, o1, n1, chunk_bounds(o1, 1), True)
     res2 = cellcell_forces.parallel(x, u, h, r, A, B, DC, o1, n1, chunk_bounds(o1, 4), True)
-    for a, b in zip(res1[:4], res2[:4]):
+    for a, b in zip(res1[:5], res2[:5]):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
-    assert res1[4] == res2[4]
+    assert res1[5] == res2[5]

@@ -5,7 +5,7 @@ import numpy as np
 
 from .._numba import dual, njit, prange
 from .geometry import fallback_normal, segment_closest
-from .hertz import hertz_shell_core
+from .hertz import hertz_shell_core, hertz_stiffness
 
 
 @dual
@@ -33,6 +33,8 @@ def cellcell_forces(x, u, h, r, A, B, delta_c, offsets, nbr, bounds, want_virial
     -------
     energy (N,) pN um, forces (N, 3) pN, torques (N, 3) pN um,
     virial (N, 3, 3) pN um (zeros of shape (0, 3, 3) unless ``want_virial``),
+    stiffness (N,) pN/um, the sum over an agent's contacts of ``dF/d delta + F/|d|``
+    (normal plus geometric stiffness; the integrator's stability bound),
     ncontacts (int).
     """
     n = x.shape[0]
@@ -41,6 +43,7 @@ def cellcell_forces(x, u, h, r, A, B, delta_c, offsets, nbr, bounds, want_virial
     Fb = np.zeros((nch, n, 3))
     Tb = np.zeros((nch, n, 3))
     Eb = np.zeros((nch, n))
+    Kb = np.zeros((nch, n))
     Wb = np.zeros((nch, nv, 3, 3))
     ncont = np.zeros(nch, np.int64)
     for c in prange(nch):
@@ -73,6 +76,9 @@ def cellcell_forces(x, u, h, r, A, B, delta_c, offsets, nbr, bounds, want_virial
                 fy = f * ey
                 fz = f * ez
                 ncont[c] += 1
+                kc = hertz_stiffness(delta, A, B, delta_c) + f / max(dist, 1e-3)
+                Kb[c, i] += kc
+                Kb[c, j] += kc
                 Eb[c, i] += 0.5 * e
                 Eb[c, j] += 0.5 * e
                 Fb[c, i, 0] += fx
@@ -110,12 +116,14 @@ def cellcell_forces(x, u, h, r, A, B, delta_c, offsets, nbr, bounds, want_virial
                             Wb[c, i, a, b] += bi[a] * ff[b]
                             Wb[c, j, a, b] -= bj[a] * ff[b]
     E = np.zeros(n)
+    K = np.zeros(n)
     F = np.zeros((n, 3))
     T = np.zeros((n, 3))
     W = np.zeros((nv, 3, 3))
     for i in prange(n):
         for c in range(nch):
             E[i] += Eb[c, i]
+            K[i] += Kb[c, i]
             for a in range(3):
                 F[i, a] += Fb[c, i, a]
                 T[i, a] += Tb[c, i, a]
@@ -123,4 +131,4 @@ def cellcell_forces(x, u, h, r, A, B, delta_c, offsets, nbr, bounds, want_virial
                 for a in range(3):
                     for b in range(3):
                         W[i, a, b] += Wb[c, i, a, b]
-    return E, F, T, W, ncont.sum()
+    return E, F, T, W, K, ncont.sum()

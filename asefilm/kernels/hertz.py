@@ -30,3 +30,13 @@ def hertz_shell_core(delta, A, B, delta_c):
     u = A * delta_c * delta_c * sc + 2.5 * A * delta_c * sc * x + B * x * x * sx
     f = 2.5 * (A * delta_c * sc + B * x * sx)
     return u, f
+
+
+@njit(**JIT)
+def hertz_stiffness(delta, A, B, delta_c):
+    """Contact stiffness ``dF/d delta`` (pN/um) of :func:`hertz_shell_core`."""
+    if delta <= 0.0:
+        return 0.0
+    if delta <= delta_c:
+        return 3.75 * A * math.sqrt(delta)
+    return 3.75 * B * math.sqrt(delta - delta_c)
