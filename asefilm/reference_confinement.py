@@ -107,14 +107,18 @@ def _int_delta_pow(phi, p, c, b, interval):
     sa, sb, zero = interval
     if sb <= sa:
         return 0.0
-    kw = dict(epsabs=1e-15, epsrel=1e-12, limit=200)
-    if zero is None or p == int(p) and p >= 0:
-        return integrate.quad(lambda s: phi(s) * (c - b * s) ** p, sa, sb, **kw)[0]
-    if zero == "b":   # delta = b (sb - s)
-        return integrate.quad(lambda s: phi(s) * b**p, sa, sb, weight="alg",
-                              wvar=(0.0, p), **kw)[0]
-    return integrate.quad(lambda s: phi(s) * (-b) ** p, sa, sb, weight="alg",
-                          wvar=(p, 0.0), **kw)[0]
+    def quad(f, eps_abs, eps_rel):
+        kw = dict(epsabs=eps_abs, epsrel=eps_rel, limit=200)
+        if zero is None or p == int(p) and p >= 0:
+            return integrate.quad(lambda s: f(s) * (c - b * s) ** p, sa, sb, **kw)[0]
+        if zero == "b":   # delta = b (sb - s)
+            return integrate.quad(lambda s: f(s) * b**p, sa, sb, weight="alg",
+                                  wvar=(0.0, p), **kw)[0]
+        return integrate.quad(lambda s: f(s) * (-b) ** p, sa, sb, weight="alg",
+                              wvar=(p, 0.0), **kw)[0]
+    # absolute tolerance relative to int |phi| delta^p (odd moments cancel)
+    size = quad(lambda s: abs(phi(s)), 0.0, 1e-6)
+    return quad(phi, 1e-13 * size, 1e-12)
 
 
 def cell_substrate_reference(x, n, L, R, E0, Sigma0):

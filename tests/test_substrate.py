@@ -318,3 +318,19 @@ def test_error_messages():
     with pytest.raises(ValueError) as ei:
         S.gel_substrate([[0, 0, 1.0]], [1.0], E1=0.0, Sigma1=1)
     assert str(ei.value) == "E1 = 0.0 Pa is outside the allowed range (0, inf)"
+
+
+def test_parallel_variants_equal_serial():
+    rng = np.random.default_rng(4)
+    m = 50
+    u = rng.normal(size=(m, 3))
+    u /= np.linalg.norm(u, axis=1)[:, None]
+    h = rng.uniform(0.2, 1.8, m)
+    x = np.column_stack([rng.normal(size=(m, 2)), rng.uniform(0, 2, m)])
+    r = np.full(m, R)
+    for k, args in ((S.cell_substrate_forces, (x, u, h, r, E0, SIG, True)),
+                    (S.substrate_friction_matrices, (x, u, h, r, ETA1)),
+                    (S.gel_substrate_forces, (x, r, 5e3, 50.0, True))):
+        a, b = k.serial(*args), k.parallel(*args)
+        for p, q in zip(a if isinstance(a, tuple) else (a,), b if isinstance(b, tuple) else (b,)):
+            np.testing.assert_array_equal(p, q)
