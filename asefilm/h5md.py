@@ -361,6 +361,7 @@ class H5MDWriter:
         self.nframes_written = 0
         self._last_step = None
         self._last_gel_step = None
+        self._cache = {}
         if mode == "a" and os.path.exists(self.path):
             self._open_append()
         else:
@@ -556,20 +557,28 @@ class H5MDWriter:
         if self.flush:
             self.file.flush()
 
-    @staticmethod
-    def _append(g, names, values, n, step, time):
-        st = g[f"{names[0]}/step"]
+    def _handles(self, gpath, names):
+        """Cached (value datasets, step, time) of a group (path look-ups are slow)."""
+        h = self._cache.get(gpath)
+        if h is None:
+            g = self.file[gpath]
+            h = self._cache[gpath] = ({n: g[f"{n}/value"] for n in names},
+                                      g[f"{names[0]}/step"], g[f"{names[0]}/time"])
+        return h
+
+    def _append(self, gpath, names, values, n, step, time):
+        vals, st, tm = self._handles(gpath, names)
         T = st.shape[0]
         for name in names:
-            v = g[f"{name}/value"]
+            v = vals[name]
             if v.shape[1] < n:
                 v.resize(n, axis=1)
             v.resize(T + 1, axis=0)
             if n:
                 v[T, :n] = values[name]
         # step and time last: a frame exists once its step is written
-        g[f"{names[0]}/time"].resize(T + 1, axis=0)
-        g[f"{names[0]}/time"][T] = time
+        tm.resize(T + 1, axis=0)
+        tm[T] = time
         st.resize(T + 1, axis=0)
         st[T] = step
 
@@ -603,24 +612,23 @@ class H5MDWriter:
             "growth_rate": a["growth_rate"][cells],
             "radius": a["radius"][cells],
         }
-        f = self.file
         # observables first, cells last: the cells' step marks a complete frame
         p, teq = pressure_and_tau_eq(vals["stress"])
         obs = {"n_cells": n, "mean_pressure": float(p.mean()) if n else math.nan,
                "mean_tau_eq": float(teq.mean()) if n else math.nan}
-        og = f["observables"]
-        To = og["n_cells/step"].shape[0]
+        ov, ost, otm = self._handles("observables", list(OBSERVABLES))
+        To = ost.shape[0]
         for name, v in obs.items():
-            og[f"{name}/value"].resize(To + 1, axis=0)
-            og[f"{name}/value"][To] = v
-        og["n_cells/time"].resize(To + 1, axis=0)
-        og["n_cells/time"][To] = t
-        og["n_cells/step"].resize(To + 1, axis=0)
-        og["n_cells/step"][To] = step
+            ov[name].resize(To + 1, axis=0)
+            ov[name][To] = v
+        otm.resize(To + 1, axis=0)
+        otm[To] = t
+        ost.resize(To + 1, axis=0)
+        ost[To] = step
         if self.gel_interval is not None and step % self.gel_interval == 0 \
                 and (self._last_gel_step is None or step > self._last_gel_step):
             self._write_gel(atoms, sig, cells, step, t)
-        self._append(f["particles/cells"], list(CELL_ELEMENTS), vals, n, step, t)
+        self._append("particles/cells", list(CELL_ELEMENTS), vals, n, step, t)
         self._last_step = step
         self.nframes_written += 1
         self._flush()
@@ -636,7 +644,7 @@ class H5MDWriter:
             self._make_group("gel", GEL_ELEMENTS)
         vals = {"position": atoms.positions[gel], "id": gel.astype(np.int64),
                 "stress": sig[gel]}
-        self._append(f["particles/gel"], list(GEL_ELEMENTS), vals, len(gel), step, t)
+        self._append("particles/gel", list(GEL_ELEMENTS), vals, len(gel), step, t)
         self._last_gel_step = step
 
     # -- life cycle ----------------------------------------------------------
@@ -646,6 +654,7 @@ class H5MDWriter:
             self.file.flush()
             self.file.close()
         self.file = None
+        self._cache = {}
 
     def __enter__(self):
         return self
@@ -722,6 +731,12 @@ def read_frame(path, k=-1, *, stress=False) -> Atoms:
         atoms = read_frame("run.h5", -1)
         atoms.calc = BiofilmCalculator(read_parameters("run.h5"))
         dyn = OverdampedDynamics(atoms, timestep=0.5, seed=2)
+        dyn.nsteps = atoms.info["step"]      # continue the step numbering
+        writer = H5MDWriter("run.h5", dyn, mode="a")
+
+    (``OverdampedDynamics`` takes its time from ``atoms.info['time']``; the
+    random stream restarts from the new seed, so the continuation is a valid
+    run but not the bit-identical continuation of the old one.)
 
     Parameters
     ----------
