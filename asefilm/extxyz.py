@@ -82,7 +82,7 @@ def director_to_quaternion(directors):
     qq[flip] = (1.0, 0.0, 0.0, 0.0)
     qq[~flip] /= np.linalg.norm(qq[~flip], axis=1)[:, None]
     q[ok] = qq
-    return q
+    return q + 0.0  # no negative zeros
 
 
 def quaternion_to_matrix(q):
