@@ -1,23 +1,31 @@
-"""BiofilmCalculator: the ASE calculator of the rod-cell model."""
+"""BiofilmCalculator: the ASE calculator of the biofilm model."""
 from __future__ import annotations
 
 import numpy as np
 from ase.calculators.calculator import Calculator, all_changes
 
 from . import _numba
-from .agents import CELL, cell_volumes, validate_agents
+from .agents import CELL, GEL, cell_volumes, validate_agents
 from .kernels.cellcell import cellcell_forces
 from .kernels.integrate import first_invalid
 from .kernels.neighbors import build_half_list, chunk_bounds, max_endpoint_displacement
 from .parameters import Parameters
 
-__all__ = ["BiofilmCalculator", "voigt_from_tensor"]
+__all__ = ["BiofilmCalculator", "voigt_from_tensor", "TERMS"]
 
 #: per-agent arrays whose change invalidates results (ASE does not watch them)
 WATCHED_ARRAYS = ("director", "length", "radius", "species")
 
-#: interaction terms the calculator knows
-TERMS = ("cell_cell",)
+#: interaction terms the calculator knows, and what each needs
+TERMS = {
+    "cell_cell": "hard-core/soft-shell Hertz contacts between rods, eq. (1)-(2)",
+    "cell_gel": "Hertz contact and adhesion between rods and gel spheres, eq. (3)-(6)",
+    "gel_bonds": "harmonic gel bonds E_gel,2 (needs a gel network)",
+    "gel_angles": "harmonic gel bond angles E_gel,3 (needs a gel network)",
+    "cell_substrate": "rod-substrate contact and adhesion at z = 0, eq. (7)-(12)",
+    "gel_substrate": "gel-substrate contact E1 and adhesion Sigma1",
+}
+_GEL_TERMS = ("cell_gel", "gel_bonds", "gel_angles", "gel_substrate")
 
 
 def voigt_from_tensor(t):
@@ -30,38 +38,53 @@ def voigt_from_tensor(t):
 
 
 class BiofilmCalculator(Calculator):
-    """Mechanics of rod cells: hard-core/soft-shell Hertz contacts, eq. (1)-(2).
+    """Mechanics of rod cells, gel spheres and the substrate.
 
-    Each pair of cells whose centre segments come closer than ``2R`` repels
-    along the line of closest approach with the force of eq. (1), applied at
-    the closest points, so that the moment about each centre is eq. (2).
-    Forces and torques are exact derivatives of the energy
-    ``U(delta)`` (:mod:`asefilm.kernels.hertz`).
+    Terms (only those listed in ``terms`` are ever evaluated):
+
+    * ``cell_cell``: each pair of cells whose centre segments come closer
+      than ``2R`` repels along the line of closest approach with the force of
+      eq. (1), applied at the closest points, so that the moment about each
+      centre is eq. (2);
+    * ``cell_gel``: a sphere against the closest point of a rod's segment
+      (side or cap), Hertz with ``R_eq`` and adhesion ``pi a^2 gamma_cg``,
+      eq. (3)-(6) (:mod:`asefilm.kernels.cellgel`);
+    * ``gel_bonds``, ``gel_angles``: the gel network's harmonic bonds and bond
+      angles (:mod:`asefilm.kernels.gel`);
+    * ``cell_substrate``: eq. (7)-(12) against the plane z = 0, in closed form
+      (:mod:`asefilm.kernels.substrate`);
+    * ``gel_substrate``: ``E1 R_gel^(1/2) delta^(5/2) - Sigma1 pi R_gel delta``.
+
+    Every force and torque is the exact derivative of the energy.
 
     Properties (units: um, pN):
 
-    ``energy``, ``free_energy`` (pN um), ``energies`` (N,) half of each
-    contact's energy to each partner, ``forces`` (N, 3) pN, ``torques``
-    (N, 3) pN um, ``virials`` (N, 3, 3) pN um, the interaction virial
-    ``W_i = sum_c (x_c - x_i) (x) F_ic`` (Love-Weber form of eq. (18), with
-    x_c the contact point; its antisymmetric part is the contact torque),
-    ``stresses`` (N, 6) Pa, ``sym(W_i)/V_i`` in ASE's Voigt order, positive in
-    tension, and ``stress`` (6,) Pa, ``sym(sum W_i)/sum V_i``, the
-    volume-weighted mean of ``stresses``.  The virial is only computed when
-    one of the last three is asked for.  ``stiffness`` (N,) pN/um is the sum
-    over each agent's contacts of the normal and geometric contact stiffness,
-    used by the integrator to bound its step.
+    ``energy``, ``free_energy`` (pN um), ``energies`` (N,) per agent (each
+    contact's energy split half and half), ``forces`` (N, 3) pN, ``torques``
+    (N, 3) pN um (zero for spheres), ``virials`` (N, 3, 3) pN um, the
+    interaction virial ``W_i = sum_c (x_c - x_i) (x) F_ic`` (Love-Weber form
+    of eq. (18), x_c the contact point; its antisymmetric part is the
+    contact torque), ``stresses`` (N, 6) Pa, ``sym(W_i)/V_i`` in ASE's Voigt
+    order, positive in tension, ``stress`` (6,) Pa, ``sym(sum W_i)/sum V_i``
+    (the volume-weighted mean of ``stresses``), and ``stiffness`` (N,) pN/um,
+    a bound on each agent's contact and bond stiffness used by the
+    integrator to choose its step.  The virial is only computed when one of
+    ``virials``, ``stresses``, ``stress`` is asked for.
 
     Parameters
     ----------
     params : Parameters, optional
         Model parameters; the paper's defaults if omitted.
     skin : float, um
-        Verlet skin of the neighbour list; the list is rebuilt when a segment
-        end point has moved by more than ``skin/2`` or N changed.
+        Verlet skin of the neighbour lists; a list is rebuilt when a segment
+        end point or a sphere has moved by more than ``skin/2`` or N changed.
     terms : sequence of str, optional
-        Interaction terms to evaluate, a subset of ``("cell_cell",)``; terms a
-        scene does not list are never evaluated.
+        Interaction terms to evaluate, from :data:`TERMS`.  Default:
+        ``("cell_cell",)``, plus the four gel terms but ``gel_substrate`` when
+        a gel network is given.
+    gel : asefilm.gel.GelNetwork, optional
+        Bond and angle topology of the gel; its particles must be the first
+        ``G`` agents of the Atoms (species ``GEL``), cells after them.
     """
 
     implemented_properties = ["energy", "free_energy", "energies", "forces",
@@ -69,7 +92,7 @@ class BiofilmCalculator(Calculator):
     _virial_properties = ("virials", "stresses", "stress")
 
     def __init__(self, params: Parameters | None = None, *, skin: float = 0.4,
-                 terms=("cell_cell",)):
+                 terms=None, gel=None):
         super().__init__()
         self.params = Parameters() if params is None else params
         if not isinstance(self.params, Parameters):
@@ -79,16 +102,29 @@ class BiofilmCalculator(Calculator):
         if not (np.isfinite(skin) and 0 < skin <= 2 * self.params.R):
             raise ValueError(f"skin must be in (0, 2R] = (0, {2 * self.params.R}] um, "
                              f"got {skin!r}")
+        if terms is None:
+            terms = ("cell_cell",) if gel is None else ("cell_cell", "cell_gel", "gel_bonds",
+                                                        "gel_angles")
         terms = tuple(terms)
         unknown = [t for t in terms if t not in TERMS]
         if unknown:
             raise ValueError(f"terms {unknown} unknown; allowed: {list(TERMS)}")
+        if gel is None and any(t in ("gel_bonds", "gel_angles") for t in terms):
+            raise ValueError("terms 'gel_bonds' and 'gel_angles' need a gel network: "
+                             "pass gel=asefilm.gel.prepare_gel(...)")
         self.skin = skin
         self.terms = terms
+        self.gel = gel
+        self._gel_k = None
+        if gel is not None:
+            self._gel_k = _gel_stiffness(gel)
         self.parameters.update(skin=skin, terms=list(terms), model=self.params.to_dict())
         self._nl = None
-        #: counters: force calls, neighbour-list builds, pairs in the list, contacts
-        self.stats = {"calls": 0, "builds": 0, "pairs": 0, "contacts": 0}
+        self._xl = None
+        #: counters: force calls, neighbour-list builds (cell-cell and
+        #: cell-gel), pairs in the lists, contacts
+        self.stats = {"calls": 0, "builds": 0, "cross_builds": 0, "pairs": 0,
+                      "cross_pairs": 0, "contacts": 0, "gel_contacts": 0}
 
     # ASE's cache only watches positions, numbers, cell, pbc, ...; its
     # comparison (np.isclose per array) costs more than a small step, so
@@ -107,14 +143,11 @@ class BiofilmCalculator(Calculator):
         if not np.array_equal(old.pbc, atoms.pbc):
             changes.append("pbc")
         for name in WATCHED_ARRAYS:
-            a = self.atoms.arrays.get(name)
+            a = old.arrays.get(name)
             b = atoms.arrays.get(name)
             if a is None or b is None or a.shape != b.shape or not np.array_equal(a, b):
                 changes.append(name)
         return changes
-
-    def reset(self):
-        super().reset()
 
     # ------------------------------------------------------------------
     def _neighbors(self, x, u, h, r, rebuild):
@@ -133,6 +166,33 @@ class BiofilmCalculator(Calculator):
         self.stats["pairs"] = int(offsets[-1])
         return nl
 
+    def _cross_neighbors(self, x, u, h, r, xs, rs, rebuild):
+        from .kernels.cellgel import build_cross_list
+        xl = self._xl
+        if not rebuild and xl is not None and xl["n"] == len(x) and xl["ns"] == len(xs):
+            d1 = max_endpoint_displacement(len(x), x, u, h, xl["ref_a"], xl["ref_b"])
+            d2 = float(np.sqrt(((xs - xl["ref_s"]) ** 2).sum(axis=1).max())) if len(xs) else 0.0
+            if d1 + d2 <= self.skin:
+                return xl
+        offsets, nbr = build_cross_list(len(xs), x, u, h, r, xs, rs, self.skin)
+        hu = h[:, None] * u
+        xl = {"n": len(x), "ns": len(xs), "offsets": offsets, "nbr": nbr,
+              "bounds": chunk_bounds(offsets, _numba.num_threads()),
+              "ref_a": x - hu, "ref_b": x + hu, "ref_s": xs.copy()}
+        self._xl = xl
+        self.stats["cross_builds"] += 1
+        self.stats["cross_pairs"] = int(offsets[-1])
+        return xl
+
+    def _check_gel(self, atoms):
+        g = self.gel
+        G = g.n_particles
+        species = atoms.arrays["species"]
+        if len(atoms) < G or np.any(species[:G] != GEL) or np.any(species[G:] != CELL):
+            raise ValueError(f"with a gel network of {G} particles the Atoms must hold the "
+                             f"{G} gel spheres first (species {GEL}) and cells after them "
+                             f"(species {CELL})")
+
     def calculate(self, atoms=None, properties=("energy",), system_changes=all_changes):
         super().calculate(atoms, properties, system_changes)
         atoms = self.atoms
@@ -142,6 +202,8 @@ class BiofilmCalculator(Calculator):
             c in system_changes for c in ("numbers", "species", "radius"))
         if structural:
             validate_agents(atoms)
+            if self.gel is not None:
+                self._check_gel(atoms)
         else:  # the same agents: a cheap check of what can go bad
             i, why = first_invalid(atoms.positions, atoms.arrays["director"],
                                    atoms.arrays["length"], atoms.arrays["species"] == CELL)
@@ -155,32 +217,80 @@ class BiofilmCalculator(Calculator):
         K = np.zeros(n)
         W = np.zeros((n, 3, 3)) if want_virial else None
         self.stats["calls"] += 1
-        if "cell_cell" in self.terms:
+        G = self.gel.n_particles if self.gel is not None else 0
+        if G:
+            cells = slice(G, n)
+            gels = slice(0, G)
+        else:
             idx = np.flatnonzero(species == CELL)
-            whole = len(idx) == n
-            x = np.ascontiguousarray(atoms.positions if whole else atoms.positions[idx])
-            u = np.ascontiguousarray(atoms.arrays["director"] if whole else atoms.arrays["director"][idx])
-            h = 0.5 * (atoms.arrays["length"] if whole else atoms.arrays["length"][idx])
-            r = np.ascontiguousarray(atoms.arrays["radius"] if whole else atoms.arrays["radius"][idx])
+            cells = slice(0, n) if len(idx) == n else idx
+            gels = np.flatnonzero(species == GEL)
+        x = np.ascontiguousarray(atoms.positions[cells])
+        u = np.ascontiguousarray(atoms.arrays["director"][cells])
+        h = 0.5 * atoms.arrays["length"][cells]
+        r = np.ascontiguousarray(atoms.arrays["radius"][cells])
+        nc = len(x)
+        sqR = np.sqrt(p.R)
+        terms = self.terms
+
+        def add(sl, e, f, t=None, w=None, k=None):
+            E[sl] += e
+            F[sl] += f
+            if t is not None:
+                T[sl] += t
+            if k is not None:
+                K[sl] += k
+            if want_virial and w is not None:
+                W[sl] += w
+
+        if "cell_cell" in terms and nc:
             nl = self._neighbors(x, u, h, r, structural)
-            sqR = np.sqrt(p.R)
-            e, f, t, w, k, nc = cellcell_forces(len(x), x, u, h, r, p.E0 * sqR, p.Ec * sqR, p.shell,
-                                             nl["offsets"], nl["nbr"], nl["bounds"], want_virial)
-            self.stats["contacts"] = int(nc)
-            if whole:
-                E += e
-                F += f
-                T += t
-                K += k
-                if want_virial:
-                    W += w
-            else:
-                E[idx] += e
-                F[idx] += f
-                T[idx] += t
-                K[idx] += k
-                if want_virial:
-                    W[idx] += w
+            e, f, t, w, k, ncont = cellcell_forces(
+                nc, x, u, h, r, p.E0 * sqR, p.Ec * sqR, p.shell,
+                nl["offsets"], nl["nbr"], nl["bounds"], want_virial)
+            self.stats["contacts"] = int(ncont)
+            add(cells, e, f, t, w, k)
+        xs = rs = None
+        if any(t in terms for t in _GEL_TERMS):
+            xs = np.ascontiguousarray(atoms.positions[gels])
+            rs = np.ascontiguousarray(atoms.arrays["radius"][gels])
+        if "cell_gel" in terms and nc and len(xs):
+            from .kernels.cellgel import cellgel_forces
+            xl = self._cross_neighbors(x, u, h, r, xs, rs, structural)
+            er, es, fr, fs, tr, wr, ws, ncg = cellgel_forces(
+                max(nc, len(xs)), x, u, h, r, xs, rs, p.E0, p.Ec, p.Rc, p.gamma_cg,
+                xl["offsets"], xl["nbr"], xl["bounds"], want_virial)
+            self.stats["gel_contacts"] = int(ncg)
+            # stiffness bound: the Hertz stiffness at the end of the shell per
+            # listed rod-sphere pair (the core is guarded by the step's
+            # displacement limit)
+            Req = 2 * rs.max() * p.R / (rs.max() + p.R)
+            kc = 3.75 * p.E0 * np.sqrt(Req * p.shell)
+            add(cells, er, fr, tr, wr, kc * np.diff(xl["offsets"]))
+            add(gels, es, fs, None, ws, kc * np.bincount(xl["nbr"], minlength=len(xs)))
+        if G and "gel_bonds" in terms and len(self.gel.bonds):
+            from .kernels.gel import bond_forces, term_bounds
+            g = self.gel
+            e, f, w = bond_forces(len(g.bonds), xs, g.bonds, g.rest_lengths, g.k_bond,
+                                  term_bounds(len(g.bonds), _numba.num_threads()), want_virial)
+            add(gels, e, f, None, w)
+        if G and "gel_angles" in terms and len(self.gel.angles):
+            from .kernels.gel import angle_forces, term_bounds
+            g = self.gel
+            e, f, w = angle_forces(len(g.angles), xs, g.angles, g.rest_angles, g.k_angle,
+                                   term_bounds(len(g.angles), _numba.num_threads()), want_virial)
+            add(gels, e, f, None, w)
+        if self._gel_k is not None and G:
+            K[gels] += self._gel_k
+        if "cell_substrate" in terms and nc:
+            from .kernels.substrate import cell_substrate_forces
+            e, f, t, w, touch = cell_substrate_forces(nc, x, u, h, r, p.E0, p.Sigma0, want_virial)
+            add(cells, e, f, t, w, _substrate_stiffness(x, u, h, r, p.E0))
+        if "gel_substrate" in terms and xs is not None and len(xs):
+            from .kernels.substrate import gel_substrate_forces
+            e, f, w, touch = gel_substrate_forces(len(xs), xs, rs, p.E1, p.Sigma1, want_virial)
+            dz = np.maximum(rs - xs[:, 2], 0.0)
+            add(gels, e, f, None, w, 3.75 * p.E1 * np.sqrt(rs * dz))
         self.results["energies"] = E
         self.results["energy"] = float(E.sum())
         self.results["free_energy"] = self.results["energy"]
@@ -198,3 +308,37 @@ class BiofilmCalculator(Calculator):
     def agent_volumes(atoms) -> np.ndarray:
         """Volume of each agent (um^3): spherocylinders, spheres for L = 0."""
         return cell_volumes(atoms.arrays["length"], atoms.arrays["radius"])
+
+
+def _gel_stiffness(gel) -> np.ndarray:
+    """Per-particle bound of the network stiffness (pN/um): the sum of its
+    bonds' k plus ``4 k_angle / l^2`` per angle it takes part in."""
+    G = gel.n_particles
+    k = np.zeros(G)
+    if len(gel.bonds):
+        np.add.at(k, gel.bonds[:, 0], gel.k_bond)
+        np.add.at(k, gel.bonds[:, 1], gel.k_bond)
+    if len(gel.angles):
+        a = gel.angles
+        x = gel.positions
+        l2 = np.minimum(((x[a[:, 0]] - x[a[:, 1]]) ** 2).sum(1), ((x[a[:, 2]] - x[a[:, 1]]) ** 2).sum(1))
+        ka = 4.0 * gel.k_angle / np.maximum(l2, 1e-6)
+        for c in range(3):
+            np.add.at(k, a[:, c], ka)
+    return k
+
+
+def _substrate_stiffness(x, u, h, r, E0):
+    """Vertical contact stiffness bound of eq. (7) per rod (pN/um):
+    ``2 E0 R^(1/2) (R^(1/2) w l + (1 - w) D^(1/2))`` with ``w = |n_par|^2``,
+    ``l`` the length of the rod in contact and ``D`` its deepest overlap."""
+    nz = u[:, 2]
+    w = 1.0 - nz**2
+    d1 = r - (x[:, 2] - h * nz)
+    d2 = r - (x[:, 2] + h * nz)
+    D = np.maximum(np.maximum(d1, d2), 0.0)
+    lo = np.minimum(d1, d2)
+    span = np.abs(d1 - d2)
+    frac = np.where(span > 1e-12, np.clip(D / np.maximum(span, 1e-12), 0, 1), (lo > 0) * 1.0)
+    ell = 2 * h * np.where(lo > 0, 1.0, frac)
+    return 2 * E0 * np.sqrt(r) * (np.sqrt(r) * w * ell + (1 - w) * np.sqrt(D) + 0.0)

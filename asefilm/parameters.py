@@ -63,6 +63,24 @@ class Parameters:
         Amplitude of the random force per step in units of ``E0 R^2``. Paper: 1e-7.
     noise_torque : float
         Amplitude of the random moment per step in units of ``E0 R^3``. Paper: 1e-7.
+    gamma_cg : float, pN/um
+        Cell-gel adhesion energy per area, eq. (4). Not given by the paper;
+        80 makes the equilibrium overlap of a free rod-sphere contact 0.1 um,
+        a third of the soft shell. 0 knocks gel adhesion out.
+    Sigma0 : float, pN/um
+        Cell-substrate adhesion energy density, eq. (10). Not given by the
+        paper; 10 puts the equilibrium overlap of a flat cell at 0.044 um and
+        of a vertical one at 0.17 um, inside the shell (the substrate law
+        has no hard core). 0 knocks substrate adhesion out.
+    eta1 : float, Pa s
+        Substrate friction coefficient, eq. (15)-(16). Paper: 2e5.
+    E1 : float, Pa
+        Gel-substrate contact stiffness. Paper: 5e3.
+    Sigma1 : float, pN/um
+        Gel-substrate adhesion energy density. The paper prints
+        5e-2 N/m = 5e4 pN/um, which would sink a gel sphere 5.4 um into the
+        substrate (more than its radius 1 um); 50 pN/um (5e-2 mN/m) gives an
+        equilibrium overlap of 0.054 um and is the default.
     """
 
     R: float = field(default=0.8, metadata=_meta("um", "cell radius", 0.0))
@@ -79,6 +97,15 @@ class Parameters:
         "E0 R^2", "random force amplitude", 0.0, 1.0, low_open=False))
     noise_torque: float = field(default=1e-7, metadata=_meta(
         "E0 R^3", "random moment amplitude", 0.0, 1.0, low_open=False))
+    gamma_cg: float = field(default=80.0, metadata=_meta(
+        "pN/um", "cell-gel adhesion energy", 0.0, None, low_open=False))
+    Sigma0: float = field(default=10.0, metadata=_meta(
+        "pN/um", "cell-substrate adhesion energy", 0.0, None, low_open=False))
+    eta1: float = field(default=2.0e5, metadata=_meta(
+        "Pa s", "substrate friction coefficient", 0.0, None, low_open=False))
+    E1: float = field(default=5.0e3, metadata=_meta("Pa", "gel-substrate stiffness", 0.0))
+    Sigma1: float = field(default=50.0, metadata=_meta(
+        "pN/um", "gel-substrate adhesion energy", 0.0, None, low_open=False))
 
     def __post_init__(self):
         for f in fields(self):

@@ -44,8 +44,13 @@ def test_calculator_rejects_bad_state_and_computes_nothing():
 def test_calculator_rejects_bad_settings():
     with pytest.raises(ValueError, match=r"^skin must be in \(0, 2R\] = \(0, 1.6\] um, got -0.1$"):
         BiofilmCalculator(skin=-0.1)
-    with pytest.raises(ValueError, match=r"^terms \['gel'\] unknown; allowed: \['cell_cell'\]$"):
+    with pytest.raises(ValueError, match=r"^terms \['gel'\] unknown; allowed: \['cell_cell', "
+                                         r"'cell_gel', 'gel_bonds', 'gel_angles', "
+                                         r"'cell_substrate', 'gel_substrate'\]$"):
         BiofilmCalculator(terms=("gel",))
+    with pytest.raises(ValueError, match=r"^terms 'gel_bonds' and 'gel_angles' need a gel network: "
+                                         r"pass gel=asefilm.gel.prepare_gel\(...\)$"):
+        BiofilmCalculator(terms=("cell_cell", "gel_bonds"))
     with pytest.raises(TypeError, match=r"^params must be asefilm.Parameters, got dict$"):
         BiofilmCalculator({"R": 1.0})
 
