@@ -500,3 +500,29 @@ def test_running_twice_gives_the_same():
     for k, v in first.items():
         np.testing.assert_array_equal(second[k], v, err_msg=k)
     np.testing.assert_array_equal(a.results.time, [0.0, 100.0, 200.0, 300.0])
+
+
+@pytest.mark.parametrize("module", ["stress", "correlation"])
+def test_docstring_examples_run(module):
+    import doctest
+    import importlib
+
+    mod = importlib.import_module(f"asefilm.analysis.{module}")
+    result = doctest.testmod(mod, optionflags=doctest.ELLIPSIS)
+    assert result.attempted > 0
+    assert result.failed == 0
+
+
+def test_substrate_scene_mirrors_the_dome():
+    # a hemispherical dome on z = 0 with meridian rods on its surface: with the
+    # substrate as a mirror plane the interface is the sphere's upper half,
+    # so the basal facet does not count as interface
+    rng = np.random.default_rng(19)
+    x, mer, _ = spheroid_surface(rng, 8000, 12.0, 7.0)
+    up = x[:, 2] > 0
+    tiny = np.full(up.sum(), 1e-3)
+    u = universe_from_frames([frame(x[up], mer[up], length=tiny, radius=tiny)])
+    r = BipolarOrder(u, substrate=True, smoothing=1.0).run().results
+    assert r.S_b[0] == pytest.approx(1.0, abs=5e-3)
+    m = Morphology(u, substrate=True).run().results
+    np.testing.assert_allclose(m.centre[0, 2], 0.0, atol=1e-12)
