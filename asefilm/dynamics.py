@@ -1,4 +1,4 @@
-"""OverdampedDynamics: the integrator of the rod-cell model."""
+"""OverdampedDynamics: the integrator of the biofilm model."""
 from __future__ import annotations
 
 import math
@@ -6,7 +6,7 @@ import math
 import numpy as np
 from ase.md.md import MolecularDynamics
 
-from .agents import CELL, validate_agents
+from .agents import CELL, GEL, validate_agents
 from .calculator import BiofilmCalculator
 from .growth import Growth
 from .kernels.integrate import advance, euler_velocities, step_displacements
@@ -19,41 +19,54 @@ class SimulationUnstable(RuntimeError):
 
 
 class OverdampedDynamics(MolecularDynamics):
-    r"""Overdamped rigid-rod dynamics with growth and division (explicit Euler-Maruyama).
+    r"""Overdamped dynamics of rods and gel spheres with growth and division
+    (explicit Euler-Maruyama, adaptive step).
 
-    Equations of motion (paper eq. (13)-(14), inertia neglected)::
+    Equations of motion (paper eq. (13)-(16), inertia neglected)::
 
-        c eta0 dx_i/dt            = F_i + xi_F
-        c eta0 L_i^3/12 omega_i   = (M_i + xi_M)_perp,   dn_i/dt = omega_i x n_i
+        c [Z_amb + Z_sub,i] (u_i, omega_i) = (F_i + xi_F, (M_i + xi_M)_perp)   rod cells
+        c_gel eta_gel u_j = F_j                                                gel spheres
 
-    with ``F_i, M_i`` from the calculator, ``(.)_perp`` the part normal to
-    the director (the spin about the rod axis is irrelevant), and random
-    force and moment ``xi`` with independent normal components of standard
-    deviation ``noise_force E0 R^2`` and ``noise_torque E0 R^3`` drawn each
-    step (the paper's symmetry-breaking noise, not a thermal bath).  Time
-    ``t`` is growth time (s): cells double in the paper's 45 min whatever
-    ``c``.  ``c = growth_speedup >= 1`` multiplies every drag, i.e. growth is
-    ``c`` times faster relative to mechanical relaxation than in the paper;
-    ``c = 1`` is the paper's model.  The explicit step is first order in
-    ``dt`` and stable for ``dt lambda_max < 2``, with ``lambda_max`` the
-    largest eigenvalue of the mobility-weighted Hessian.  With
-    ``adaptive=True`` (default) each step is
-    ``dt = min(timestep, safety / max_i lambda_i)`` with the Gershgorin bound
-    ``lambda_i = 2 k_i (1 + 3/L_i) / (c eta0)`` (``k_i`` the summed contact
-    stiffness of agent i from the calculator's ``stiffness``; the ``3/L``
-    term is rotation, ``(L/2)^2 / (eta0 L^3/12)``), so that the step follows the
-    stiffest contact and a gradient flow decreases its energy monotonically;
-    with ``adaptive=False`` the step is ``timestep`` and stability is the
-    user's responsibility.  Directors are advanced by an exact rotation (Rodrigues) and
-    stay unit.  Growth and division (:class:`asefilm.growth.Growth`) are a
-    callback of every step.
+    with ``Z_amb = diag(eta0 I, eta0 L^3/12 I)`` (eq. 13-14), ``Z_sub`` the
+    6x6 substrate friction matrix of eq. (15)-(16) for cells touching the
+    substrate (when the calculator has the ``cell_substrate`` term), ``F, M``
+    from the calculator, ``(.)_perp`` the part normal to the director (the
+    spin about the rod axis is irrelevant), and random force and moment
+    ``xi`` with independent normal components of standard deviation
+    ``noise_force E0 R^2`` and ``noise_torque E0 R^3`` drawn each step (the
+    paper's symmetry-breaking noise, not a thermal bath).  Anchored gel
+    spheres do not move.  Directors are advanced by an exact rotation
+    (Rodrigues) and stay unit.  Growth and division
+    (:class:`asefilm.growth.Growth`) and any ``dyn.callbacks`` act after the
+    mechanical update of every step.
+
+    Time ``t`` is growth time (s): cells double in the paper's 45 min
+    whatever ``c``.  ``c = growth_speedup >= 1`` multiplies every cell drag,
+    i.e. growth is ``c`` times faster relative to mechanical relaxation than
+    in the paper; ``c = 1`` is the paper's model.  The gel's own relaxation
+    (``eta_gel/k_r`` ~ 1e-7 s) is far faster than anything that matters
+    here, so its drag gets its own factor ``c_gel`` (``gel_speedup``; "auto"
+    chooses the smallest ``c_gel >= c`` with which the gel does not limit the
+    step, which keeps the gel relaxation time below ``timestep``).
+
+    The explicit step is first order in ``dt`` and stable for
+    ``dt lambda_max < 2``, ``lambda_max`` the largest eigenvalue of the
+    mobility-weighted Hessian.  With ``adaptive=True`` (default) each step is
+    ``dt = min(timestep, safety / max_i lambda_i, max_displacement / (2 max_i s_i))``
+    with the Gershgorin bound ``lambda_i = 2 k_i (1 + 3/L_i) / (c eta0)`` for
+    cells and ``2 k_j/(c_gel eta_gel)`` for gel (``k`` the calculator's
+    ``stiffness``; ``3/L`` is rotation, ``(L/2)^2 / (eta0 L^3/12)``), and
+    ``s_i`` the speed of the fastest point of agent i: the step follows the
+    stiffest contact and no point moves more than half ``max_displacement``.
+    With ``adaptive=False`` the step is ``timestep`` and a step that would
+    move a point farther than ``max_displacement`` stops the run.
 
     Parameters
     ----------
     atoms : ase.Atoms
-        Agents from :func:`asefilm.make_cells`, with a :class:`BiofilmCalculator`.
+        Agents with a :class:`BiofilmCalculator`.
     timestep : float, s
-        Step in growth time.
+        Largest step in growth time.
     seed : int or numpy.random.Generator
         Source of every random number (noise and daughters' growth rates).
     growth : bool or Growth
@@ -61,18 +74,19 @@ class OverdampedDynamics(MolecularDynamics):
         :class:`Growth` (to block elongation or division).
     growth_speedup : float
         ``c >= 1`` above.
+    gel_speedup : float or "auto"
+        ``c_gel >= 1`` above.
     noise : bool
         Add the random force and moment.
     adaptive : bool
-        Limit each step by the stability bound above.
+        Limit each step as above.
     safety : float
         ``dt max(lambda_i) <= safety`` when adaptive (0 < safety <= 2).
     min_timestep : float, s
         An adaptive step below this stops the run with
         :class:`SimulationUnstable` (default ``1e-6 timestep``).
     max_displacement : float, um
-        A step that would move an agent farther than this stops the run
-        with :class:`SimulationUnstable` (default ``(R - Rc)/2``, half the shell).
+        Default ``(R - Rc)/2``, half the shell.
 
     Observers are attached the ASE way, ``dyn.attach(fn, interval=n)``; with
     a ``with`` block files attached by ``closelater`` are closed.
@@ -89,7 +103,7 @@ class OverdampedDynamics(MolecularDynamics):
     """
 
     def __init__(self, atoms, timestep, *, seed=0, growth=True, growth_speedup=1.0,
-                 noise=True, adaptive=True, safety=1.0, min_timestep=None,
+                 gel_speedup="auto", noise=True, adaptive=True, safety=1.0, min_timestep=None,
                  max_displacement=None, trajectory=None):
         timestep = float(timestep)
         if not (math.isfinite(timestep) and timestep > 0):
@@ -99,10 +113,6 @@ class OverdampedDynamics(MolecularDynamics):
             raise TypeError("atoms.calc must be an asefilm.BiofilmCalculator, got "
                             f"{type(calc).__name__}")
         validate_agents(atoms)
-        species = atoms.arrays["species"]
-        if np.any(species != CELL):
-            raise ValueError("OverdampedDynamics moves rod cells only; atoms holds "
-                             f"{int(np.sum(species != CELL))} non-cell agents")
         c = float(growth_speedup)
         if not (math.isfinite(c) and c >= 1.0):
             raise ValueError(f"growth_speedup must be a finite number >= 1, got {growth_speedup!r}")
@@ -126,23 +136,40 @@ class OverdampedDynamics(MolecularDynamics):
         if not (0 < self.min_timestep <= timestep):
             raise ValueError(f"min_timestep must be in (0, timestep = {timestep}] s, "
                              f"got {min_timestep!r}")
-        #: the last step actually taken (s)
-        self.last_dt = timestep
-        self._t_stop = None
         p = self.params
         self.max_displacement = 0.5 * p.shell if max_displacement is None else float(max_displacement)
         if not (self.max_displacement > 0):
             raise ValueError(f"max_displacement must be > 0 um, got {max_displacement!r}")
+        species = atoms.arrays["species"]
+        ngel = int(np.sum(species == GEL))
+        if ngel and calc.gel is None:
+            raise ValueError(f"atoms holds {ngel} gel spheres but the calculator has no gel "
+                             "network (BiofilmCalculator(gel=...))")
+        self.eta_gel = calc.gel.params.eta_gel if calc.gel is not None else 0.0
+        if gel_speedup == "auto":
+            kmax = float(calc._gel_k.max()) if calc.gel is not None and len(calc._gel_k) else 0.0
+            gel_speedup = max(c, 2.0 * kmax * timestep / (safety * self.eta_gel)) if kmax else c
+        gel_speedup = float(gel_speedup)
+        if not (math.isfinite(gel_speedup) and gel_speedup >= 1.0):
+            raise ValueError(f"gel_speedup must be 'auto' or a finite number >= 1, got "
+                             f"{gel_speedup!r}")
+        self.gel_speedup = gel_speedup
+        #: the last step actually taken (s)
+        self.last_dt = timestep
+        self._t_stop = None
+        #: extra step callbacks ``fn(dyn, t, dt)``, called after growth
+        self.callbacks = []
         super().__init__(atoms, timestep, trajectory=trajectory)
         #: growth time (s)
         self.time = float(atoms.info.get("time", 0.0))
+        self.nsteps = int(atoms.info.get("step", 0))
         self.ndivisions = 0
 
     def todict(self):
         return {"type": "overdamped-dynamics", "timestep": self.dt,
-                "growth_speedup": self.growth_speedup, "noise": self.noise,
-                "adaptive": self.adaptive, "safety": self.safety,
-                "min_timestep": self.min_timestep}
+                "growth_speedup": self.growth_speedup, "gel_speedup": self.gel_speedup,
+                "noise": self.noise, "adaptive": self.adaptive, "safety": self.safety,
+                "min_timestep": self.min_timestep, "max_displacement": self.max_displacement}
 
     def get_time(self):
         """Growth time (s)."""
@@ -150,12 +177,55 @@ class OverdampedDynamics(MolecularDynamics):
 
     # ------------------------------------------------------------------
     def velocities(self, forces, torques):
-        """Velocities (um/s) and angular velocities (1/s) from forces and torques."""
+        """Velocities (um/s) and angular velocities (1/s) from forces and torques
+        (pN, pN um), solving the friction balance of every agent."""
         atoms = self.atoms
-        zeta = np.full(len(atoms), self.params.eta0)
-        return euler_velocities(len(atoms), atoms.arrays["director"], atoms.arrays["length"],
-                                np.ascontiguousarray(forces), np.ascontiguousarray(torques),
-                                zeta, self.growth_speedup)
+        calc = atoms.calc
+        p = self.params
+        c = self.growth_speedup
+        species = atoms.arrays["species"]
+        n = len(atoms)
+        forces = np.ascontiguousarray(forces)
+        torques = np.ascontiguousarray(torques)
+        u = atoms.arrays["director"]
+        L = atoms.arrays["length"]
+        zeta = np.where(species == CELL, p.eta0, max(self.eta_gel, 1e-300))
+        cfac = np.where(species == CELL, c, self.gel_speedup)
+        v, w = euler_velocities(n, u, L, forces, torques, zeta * cfac / c, c)
+        gel = species == GEL
+        if gel.any():
+            w[gel] = 0.0
+            v[gel & atoms.arrays["anchored"]] = 0.0
+        if "cell_substrate" in calc.terms:
+            cells = np.flatnonzero(species == CELL)
+            Z = self._friction(cells)
+            touch = np.flatnonzero(np.abs(Z).reshape(len(cells), -1).max(axis=1) > 0)
+            if touch.size:
+                idx = cells[touch]
+                A = c * Z[touch]
+                zr = p.eta0 * np.maximum(L[idx], 1e-6) ** 3 / 12.0
+                A[:, 0, 0] += c * p.eta0
+                A[:, 1, 1] += c * p.eta0
+                A[:, 2, 2] += c * p.eta0
+                A[:, 3, 3] += c * zr
+                A[:, 4, 4] += c * zr
+                A[:, 5, 5] += c * zr
+                m = torques[idx]
+                m = m - np.einsum("ij,ij->i", m, u[idx])[:, None] * u[idx]
+                rhs = np.concatenate([forces[idx], m], axis=1)
+                sol = np.linalg.solve(A, rhs[:, :, None])[:, :, 0]
+                v[idx] = sol[:, :3]
+                w[idx] = sol[:, 3:]
+        return v, w
+
+    def _friction(self, cells):
+        from .kernels.substrate import substrate_friction_matrices
+        atoms = self.atoms
+        x = np.ascontiguousarray(atoms.positions[cells])
+        u = np.ascontiguousarray(atoms.arrays["director"][cells])
+        h = 0.5 * atoms.arrays["length"][cells]
+        r = np.ascontiguousarray(atoms.arrays["radius"][cells])
+        return substrate_friction_matrices(len(x), x, u, h, r, self.params.eta1)
 
     def step(self):
         atoms = self.atoms
@@ -163,15 +233,22 @@ class OverdampedDynamics(MolecularDynamics):
         p = self.params
         F = calc.get_property("forces", atoms)
         M = calc.get_property("torques", atoms)
-        N = len(atoms)
-        dt = self.stable_timestep() if self.adaptive else self.dt
+        species = atoms.arrays["species"]
+        if self.noise:
+            cells = species == CELL
+            nc = int(cells.sum())
+            F[cells] += self.rng.normal(0.0, p.force_noise_amplitude, (nc, 3))
+            M[cells] += self.rng.normal(0.0, p.torque_noise_amplitude, (nc, 3))
+        v, w = self.velocities(F, M)
+        L = atoms.arrays["length"]
+        speed = step_displacements(len(v), v, w, L, 1.0)
+        if self.adaptive:
+            dt = self.stable_timestep(speed)
+        else:
+            dt = self.dt
         if self._t_stop is not None:
             dt = min(dt, self._t_stop - self.time)
-        if self.noise:
-            F += self.rng.normal(0.0, p.force_noise_amplitude, (N, 3))
-            M += self.rng.normal(0.0, p.torque_noise_amplitude, (N, 3))
-        v, w = self.velocities(F, M)
-        self._check(F, M, v, w, dt)
+        self._check(F, M, speed, dt)
         x = atoms.positions.copy()
         n = atoms.arrays["director"].copy()
         advance(len(x), x, n, v, w, dt)
@@ -181,34 +258,48 @@ class OverdampedDynamics(MolecularDynamics):
         atoms.arrays["angular_velocity"] = w
         if self.growth is not None:
             self.ndivisions += self.growth(atoms, self.time, dt)
+        for cb in self.callbacks:
+            cb(self, self.time, dt)
         self.time += dt
         self.last_dt = dt
         atoms.info["time"] = self.time
+        atoms.info["step"] = self.nsteps + 1
 
-    def stable_timestep(self):
-        """The adaptive step (s): ``min(timestep, safety / max lambda_i)``."""
+    def stable_timestep(self, speed=None):
+        """The adaptive step (s), see the class docstring; ``speed`` (N,) um/s
+        is the fastest point of each agent."""
         atoms = self.atoms
         K = atoms.calc.get_property("stiffness", atoms)
-        L = atoms.arrays["length"]
         if not len(K):
             return self.dt
-        rot = np.where(L > 1e-6, 3.0 / np.maximum(L, 1e-6), 0.0)
-        lam = (2.0 * K * (1.0 + rot)).max() / (self.growth_speedup * self.params.eta0)
+        L = atoms.arrays["length"]
+        species = atoms.arrays["species"]
+        rot = np.where((L > 1e-6) & (species == CELL), 3.0 / np.maximum(L, 1e-6), 0.0)
+        c = np.where(species == CELL, self.growth_speedup * self.params.eta0,
+                     self.gel_speedup * max(self.eta_gel, 1e-300))
+        lam_i = 2.0 * K * (1.0 + rot) / c
+        if self.eta_gel:
+            lam_i[(species == GEL) & atoms.arrays["anchored"]] = 0.0
+        lam = lam_i.max()
         dt = self.dt if lam <= 0 else min(self.dt, self.safety / lam)
+        if speed is not None and len(speed):
+            smax = speed.max()
+            if smax > 0 and np.isfinite(smax):
+                dt = min(dt, 0.5 * self.max_displacement / smax)
         if dt < self.min_timestep:
-            i = int(np.argmax(K * (1.0 + rot)))
+            i = int(np.argmax(lam_i))
             raise SimulationUnstable(
                 f"step {self.nsteps} (t = {self.time:.6g} s): the stable step {dt:.3g} s fell "
                 f"below min_timestep = {self.min_timestep:.3g} s; agent {i} (cell id "
                 f"{int(atoms.arrays['cell_id'][i])}) has contact stiffness {K[i]:.3g} pN/um "
-                f"(overlaps deep in the hard core).")
+                f"and the fastest point moves at {float(np.max(speed)):.3g} um/s "
+                f"(overlaps deep in the hard core or forces out of bounds).")
         return dt
 
-    def _check(self, F, M, v, w, dt):
-        L = self.atoms.arrays["length"]
-        disp = step_displacements(len(v), v, w, L, dt)
+    def _check(self, F, M, speed, dt):
+        disp = speed * dt
         dmax = disp.max() if disp.size else 0.0
-        if not dmax <= self.max_displacement:
+        if not dmax <= self.max_displacement * (1 + 1e-12):
             bad = ~np.isfinite(disp)
             i = int(np.argmax(bad)) if bad.any() else int(np.argmax(disp))
             ids = self.atoms.arrays["cell_id"]
@@ -243,7 +334,7 @@ class OverdampedDynamics(MolecularDynamics):
         return True
 
     def run_until(self, *, n_cells=None, time=None, max_steps=None, callback=None):
-        """Step until there are ``n_cells`` agents, growth time ``time`` (s) or
+        """Step until there are ``n_cells`` cells, growth time ``time`` (s) or
         ``max_steps`` steps, whichever comes first.  ``callback(dyn)`` is
         called after every step (a progress bar).  Returns the reason:
         ``"cells"``, ``"time"`` or ``"steps"``."""
@@ -262,11 +353,10 @@ class OverdampedDynamics(MolecularDynamics):
 
     def _run_until(self, n_cells, time, max_steps, callback, start):
         while True:
-            if n_cells is not None and len(self.atoms) >= n_cells:
+            if n_cells is not None and self.n_cells >= n_cells:
                 return "cells"
             if time is not None and self.time >= time - 1e-9 * self.dt:
                 return "time"
-
             if max_steps is not None and self.nsteps - start >= max_steps:
                 return "steps"
             self.step()
@@ -275,22 +365,41 @@ class OverdampedDynamics(MolecularDynamics):
             if callback is not None:
                 callback(self)
 
+    @property
+    def n_cells(self) -> int:
+        """Number of rod cells."""
+        return int(np.sum(self.atoms.arrays["species"] == CELL))
+
     # ------------------------------------------------------------------
     def get_virials(self):
         """Per-agent virial (N, 3, 3), pN um: interaction part of the calculator
         plus the viscous part of eq. (19).
 
-        The translational ambient drag is uniform along the rod and adds
-        nothing; the rotational drag adds ``-zeta_r n (x) (omega x n)``, which
-        with the overdamped balance ``zeta_r omega = M_perp`` (no noise) is
-        ``-n (x) (M_perp x n)`` and cancels the antisymmetric (torque) part
-        of the interaction virial, so the total is symmetric."""
+        The translational ambient drag is uniform along a rod and adds
+        nothing (as does the Stokes drag of a sphere); the rotational drag
+        adds ``-c zeta_r n (x) (omega x n)`` and substrate friction
+        ``int (s n) (x) f(s) ds``, both at the noise-free velocities of the
+        current state.  Without substrate, ``c zeta_r omega = M_perp`` and the
+        viscous part cancels the antisymmetric (torque) part of the
+        interaction virial, so the total is symmetric."""
         atoms = self.atoms
-        W = atoms.calc.get_property("virials", atoms).copy()
-        M = atoms.calc.get_property("torques", atoms)
-        n = atoms.arrays["director"]
-        mperp = M - np.einsum("ij,ij->i", M, n)[:, None] * n
-        W -= n[:, :, None] * np.cross(mperp, n)[:, None, :]
+        calc = atoms.calc
+        W = calc.get_property("virials", atoms).copy()
+        F = calc.get_property("forces", atoms)
+        M = calc.get_property("torques", atoms)
+        v, w = self.velocities(F, M)
+        cells = np.flatnonzero(atoms.arrays["species"] == CELL)
+        n = atoms.arrays["director"][cells]
+        L = atoms.arrays["length"][cells]
+        zr = self.growth_speedup * self.params.eta0 * L**3 / 12.0
+        W[cells] -= zr[:, None, None] * n[:, :, None] * np.cross(w[cells], n)[:, None, :]
+        if "cell_substrate" in calc.terms and len(cells):
+            from .kernels.substrate import substrate_friction_virial
+            x = np.ascontiguousarray(atoms.positions[cells])
+            W[cells] += self.growth_speedup * substrate_friction_virial(
+                len(cells), x, np.ascontiguousarray(n), 0.5 * L,
+                np.ascontiguousarray(atoms.arrays["radius"][cells]), self.params.eta1,
+                np.ascontiguousarray(v[cells]), np.ascontiguousarray(w[cells]))
         return W
 
     def get_stresses(self):

@@ -441,8 +441,8 @@ def test_resume_refuses_other_parameters(tmp_path):
         H5MDWriter(p, other, mode="a")
     slow = OverdampedDynamics(cluster(), timestep=0.5, seed=3, growth_speedup=50)
     with pytest.raises(TrajectoryError, match=re.escape(
-            f"{p}: cannot resume: dynamics settings differ: growth_speedup file 100.0 vs "
-            f"run 50.0")):
+            f"{p}: cannot resume: dynamics settings differ: gel_speedup file 100.0 vs run "
+            f"50.0, growth_speedup file 100.0 vs run 50.0")):
         H5MDWriter(p, slow, mode="a")
 
 
