@@ -183,3 +183,34 @@ def test_cli_module_help_and_errors(tmp_path):
     from asefilm.analysis.cli import main
 
     assert main([str(tmp_path / "missing.h5"), "--output", str(tmp_path)]) == 1
+
+
+def test_simulated_run_matches_the_writers_observables(tmp_path):
+    # a short free-growth run written by the engine's H5MD writer: the
+    # analysis reads back what the writer computed (its observables come from
+    # the float64 stresses, the file stores float32: agreement to ~1e-6)
+    import h5py
+
+    from asefilm import H5MDWriter, OverdampedDynamics, scenes
+
+    atoms = scenes.free_growth(seed=3)
+    dyn = OverdampedDynamics(atoms, timestep=0.5, seed=3, growth_speedup=100)
+    path = str(tmp_path / "sim.h5")
+    with H5MDWriter(path, dyn) as writer:
+        dyn.attach(writer, interval=200)
+        dyn.run_until(n_cells=6)
+    u = open_trajectory(path)
+    st = StressState(u).run().results
+    nem = NematicOrder(u, bins=False).run().results
+    with h5py.File(path, "r") as f:
+        obs = {k: f[f"observables/{k}/value"][:] for k in ("n_cells", "mean_pressure",
+                                                            "mean_tau_eq")}
+        t = f["observables/n_cells/time"][:]
+    np.testing.assert_array_equal(st.n_cells, obs["n_cells"])
+    np.testing.assert_array_equal(nem.n_cells, obs["n_cells"])
+    np.testing.assert_allclose(st.time, t, rtol=0, atol=0)
+    np.testing.assert_allclose(st.mean_pressure, obs["mean_pressure"], rtol=2e-6,
+                               atol=1e-7 * np.abs(obs["mean_pressure"]).max())
+    np.testing.assert_allclose(st.mean_tau_eq, obs["mean_tau_eq"], rtol=2e-6,
+                               atol=1e-7 * np.abs(obs["mean_tau_eq"]).max())
+    assert len(st.time) >= 3 and obs["n_cells"][-1] >= 4  # frames every 200 steps
