@@ -103,6 +103,10 @@ def main(argv=None):
                          ("alpha_sigma", "alpha_sigma")):
             written.append(figures.save(figures.rz_map(
                 st.r_edges, st.z_edges, st.binned[q][-1], label=label), out(f"map_{q}.png")))
+        written.append(figures.save(figures.rz_map(
+            st.r_edges, st.z_edges, st.binned.n1_order[-1], st.binned.n1_director[-1],
+            label="order of n1", vmin=0, vmax=1, title="first principal direction"),
+            out("map_n1.png")))
         for q, label in (("pressure", "p (Pa)"), ("tau_eq", "tau_eq (Pa)"), ("alpha", "alpha")):
             k = _run(Kymograph(u, quantity=q, substrate=args.substrate), args).results
             written.append(figures.save(figures.kymograph(k.time, k.r_edges, k.kymograph,

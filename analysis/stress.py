@@ -54,7 +54,12 @@ class StressState(_Binned, CellAnalysis):
     results.binned, results.binned_mean
         ``count`` and means of ``pressure``, ``tau_eq``, ``von_mises``,
         ``alpha``, ``alpha_sigma``, ``sigma1``, ``sigma2``, ``sigma3`` per
-        (r, z) bin; ``results.r_edges``, ``results.z_edges`` (um).
+        (r, z) bin; the map of the first principal direction (paper Fig. 4D)
+        as the nematic average of n1: ``n1_Q`` (.., nr, nz, 3, 3), each
+        cell's tensor projected azimuthally by its own angle, its largest
+        eigenvalue ``n1_order`` and eigenvector ``n1_director`` in
+        (e_r, e_theta, e_z) components; ``results.r_edges``,
+        ``results.z_edges`` (um).
 
     Examples
     --------
@@ -73,8 +78,10 @@ class StressState(_Binned, CellAnalysis):
     def __init__(self, universe_or_atomgroup, bins=None, per_cell=True, verbose=False):
         super().__init__(universe_or_atomgroup, verbose=verbose)
         self._per_cell_flag = bool(per_cell)
-        self._bins_setup(bins, {q: () for q in ("pressure", "tau_eq", "von_mises", "alpha",
-                                                 "alpha_sigma", "sigma1", "sigma2", "sigma3")})
+        names = {q: () for q in ("pressure", "tau_eq", "von_mises", "alpha", "alpha_sigma",
+                                 "sigma1", "sigma2", "sigma3")}
+        names["n1_Q"] = (3, 3)
+        self._bins_setup(bins, names)
 
     def _prepare(self):
         n = len(self._sel)
@@ -128,10 +135,16 @@ class StressState(_Binned, CellAnalysis):
             self._per_slot("deviatoric", slots, dev)
             self._per_slot("principal", slots, w)
             self._per_slot("n1", slots, n1)
-        self._bins_frame(x, dict(pressure=p, tau_eq=te, von_mises=vm, alpha=al,
-                                 alpha_sigma=asg, sigma1=w[:, 0], sigma2=w[:, 1],
-                                 sigma3=w[:, 2]))
+        if self._bins is not None and len(slots):
+            _, theta, _ = self._bins.coordinates(x)
+            n1q = _core.to_cylindrical_components(_core.q_tensor(n1), theta, self._bins.basis)
+            self._bins_frame(x, dict(pressure=p, tau_eq=te, von_mises=vm, alpha=al,
+                                     alpha_sigma=asg, sigma1=w[:, 0], sigma2=w[:, 1],
+                                     sigma3=w[:, 2], n1_Q=n1q))
 
     def _conclude(self):
         self.results.time = np.asarray(self.times, dtype=float).copy()
         self._bins_conclude()
+        if self._bins is not None:
+            for res in (self.results.binned, self.results.binned_mean):
+                res.n1_order, res.n1_director = _core.nematic_from_q(res.n1_Q)

@@ -526,3 +526,23 @@ def test_substrate_scene_mirrors_the_dome():
     assert r.S_b[0] == pytest.approx(1.0, abs=5e-3)
     m = Morphology(u, substrate=True).run().results
     np.testing.assert_allclose(m.centre[0, 2], 0.0, atol=1e-12)
+
+
+def test_first_principal_direction_map():
+    # radial tension sigma = s e_r e_r - q I at each cell: n1 = e_r everywhere,
+    # so the projected n1 map is e_r with order 1 in every bin
+    rng = np.random.default_rng(20)
+    m = 300
+    th = rng.uniform(0, 2 * np.pi, m)
+    r = rng.uniform(0.2, 3.8, m)
+    x = np.stack([r * np.cos(th), r * np.sin(th), rng.uniform(0, 2, m)], 1)
+    er = np.stack([np.cos(th), np.sin(th), 0 * th], 1)
+    sig = 50.0 * er[:, :, None] * er[:, None, :] - 100.0 * np.eye(3)
+    u = universe_from_frames([frame(x, er, stress=sig)])
+    bins = CylindricalBins(r_max=4.0, z_range=(0.0, 2.0), centre=np.zeros(3))
+    res = StressState(u, bins=bins).run().results
+    filled = res.binned.count[0] > 0
+    # positions pass through float32: angles exact to ~1e-7
+    np.testing.assert_allclose(res.binned.n1_order[0][filled], 1.0, atol=1e-6)
+    np.testing.assert_allclose(np.abs(res.binned.n1_director[0][filled][:, 0]), 1.0, atol=1e-6)
+    np.testing.assert_allclose(res.binned.alpha[0][filled], 1.0, atol=1e-12)

@@ -165,7 +165,7 @@ def test_cli_writes_figures_and_summary(run_file, tmp_path):
     assert main([path, "--output", str(out)]) == 0
     names = set(os.listdir(out))
     for f in ("summary.txt", "order.png", "map_S.png", "map_pressure.png", "kymo_tau_eq.png",
-              "map_density.png", "kymo_density.png", "map_rotation.png", "stress.png",
+              "map_density.png", "kymo_density.png", "map_rotation.png", "stress.png", "map_n1.png",
               "aspect_ratio.png"):
         assert f in names
     text = (out / "summary.txt").read_text()
