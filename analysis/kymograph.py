@@ -40,11 +40,17 @@ class Kymograph(CellAnalysis):
     :math:`\frac{4\pi}{3}\frac{abc}{a^3}(r_2^3 - r_1^3)`, halved with a
     substrate).
 
+    Any other per-cell quantity: pass a function ``quantity(cells) -> (n,)``
+    that takes a dict of the frame's valid cells (``'position'`` (n, 3) um
+    and every per-cell ``ts.data`` array restricted to them) and returns one
+    value per cell; the kymograph is its shell mean. For the parallel
+    backends it must be picklable (a module-level function).
+
     Parameters
     ----------
     universe_or_atomgroup : Universe or AtomGroup
-    quantity : str
-        One of :data:`QUANTITIES`.
+    quantity : str or callable
+        One of :data:`QUANTITIES`, or a per-cell function (see above).
     dr : float, um
         Shell width in r.
     r_max : float, um, optional
@@ -68,9 +74,13 @@ class Kymograph(CellAnalysis):
     def __init__(self, universe_or_atomgroup, quantity="pressure", dr=1.0, r_max=None,
                  substrate=False, verbose=False):
         super().__init__(universe_or_atomgroup, verbose=verbose)
-        if quantity not in QUANTITIES:
-            raise ValueError(f"quantity={quantity!r} must be one of {tuple(QUANTITIES)}")
-        self._check_data(QUANTITIES[quantity])
+        if callable(quantity):
+            pass
+        elif quantity not in QUANTITIES:
+            raise ValueError(f"quantity={quantity!r} must be one of {tuple(QUANTITIES)} "
+                             f"or a function of the frame's cells")
+        else:
+            self._check_data(QUANTITIES[quantity])
         self._quantity = quantity
         self._dr = _check_positive("dr", dr)
         self._substrate = bool(substrate)
@@ -99,8 +109,17 @@ class Kymograph(CellAnalysis):
         if self._quantity == "S":
             self._alloc("sum_Q", (nb, 3, 3), float, 0.0)
 
-    def _values(self, data, slots):
+    def _values(self, data, slots, x):
         q = self._quantity
+        if callable(q):
+            cells = {k: np.asarray(v)[self._sel[slots]] for k, v in data.items()
+                     if isinstance(v, np.ndarray) and v.shape[:1] == (self._trajectory.n_atoms,)}
+            cells["position"] = x
+            v = np.asarray(q(cells), dtype=float)
+            if v.shape != (len(slots),):
+                raise ValueError(f"quantity function returned shape {v.shape}; expected "
+                                 f"({len(slots)},), one value per cell")
+            return v
         if q in ("pressure", "tau_eq", "von_mises", "alpha", "alpha_sigma"):
             sig = _core.symmetrise(np.asarray(self._field(data, "stress", slots), dtype=float))
             if q == "pressure":
@@ -139,7 +158,7 @@ class Kymograph(CellAnalysis):
             self.results.sum_Q[i] = binned_sum(k[inside], self._nb, q[inside])
             self.results.count[i] = binned_sum(k[inside], self._nb)
             return
-        v = self._values(data, slots)
+        v = self._values(data, slots, x)
         ok = inside & np.isfinite(v)
         self.results.sum[i] = binned_sum(k[ok], self._nb, v[ok])
         self.results.count[i] = binned_sum(k[ok], self._nb)
@@ -149,7 +168,9 @@ class Kymograph(CellAnalysis):
         res.time = np.asarray(self.times, dtype=float).copy()
         res.r_edges = np.linspace(0.0, self._r_max, self._nb + 1)
         q = self._quantity
-        if q == "count":
+        if callable(q):
+            res.kymograph = safe_divide(res.sum, res.count)
+        elif q == "count":
             res.kymograph = res.count.astype(float)
         elif q == "S":
             res.kymograph = _core.nematic_from_q(safe_divide(res.sum_Q, res.count))[0]

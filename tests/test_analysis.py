@@ -360,6 +360,10 @@ def test_density_volume_fraction_matches_brute_force():
     assert r.total_volume[0] == pytest.approx(vol.sum(), rel=1e-14)
 
 
+def _minus_third_trace(cells):
+    return -np.trace(cells["stress"], axis1=1, axis2=2) / 3
+
+
 def test_kymograph_against_brute_force():
     rng = np.random.default_rng(15)
     m = 3000
@@ -378,6 +382,9 @@ def test_kymograph_against_brute_force():
                     else np.nan for i in range(12)])
     np.testing.assert_allclose(k.kymograph[0], ref, rtol=1e-10, equal_nan=True)
     np.testing.assert_allclose(k.semi_axes[0], [9.0, 6.0, 4.0], rtol=0.03)  # sampling
+    # any per-cell quantity as a function of the frame's cells
+    fun = Kymograph(u, quantity=_minus_third_trace, dr=1.0, r_max=12.0).run().results
+    np.testing.assert_allclose(fun.kymograph[0], ref, rtol=1e-10, equal_nan=True)
     cnt = Kymograph(u, quantity="count", dr=1.0, r_max=12.0).run().results
     assert cnt.kymograph[0].sum() + cnt.n_outside[0] == m
     # a uniform solid ellipsoid of point-like cells: volume fraction is the
@@ -484,7 +491,11 @@ def test_errors_are_clear():
     with pytest.raises(ValueError, match=r"^projection='wedge' must be one of "
                                          r"\('bin', 'cell'\)$"):
         NematicOrder(u, projection="wedge")
-    with pytest.raises(ValueError, match=r"^quantity='temperature' must be one of "):
+    with pytest.raises(ValueError, match=r"^quantity='temperature' must be one of \('count', "
+                                         r"'pressure', 'tau_eq', 'von_mises', 'alpha', "
+                                         r"'alpha_sigma', 'rotation_speed', 'S', "
+                                         r"'volume_fraction'\) or a function of the frame's "
+                                         r"cells$"):
         Kymograph(u, quantity="temperature")
     with pytest.raises(ValueError, match=r"^Kymograph needs per-frame 'stress' data"):
         Kymograph(u, quantity="pressure")
