@@ -1,0 +1,640 @@
+"""The hydrogel: parameters, an amorphous stress-free bonded network, its agents.
+
+The paper (supplementary text, "Gel-gel interactions") models agarose as
+spheres of radius ``R_gel`` joined by harmonic pair bonds
+``k_r/2 (xi - xi0)^2`` within a cut-off ``R^c_gel,2`` and harmonic bond
+angles ``k_zeta/2 (zeta - zeta0)^2`` within ``R^c_gel,3``, with Stokes drag
+``eta_gel``.  It prepares the network by annealing a bcc lattice
+(``a = 1.15 R_gel``) with a thermostat.  Here (:func:`prepare_gel`):
+
+1. ``G = 2 V/a^3`` points (the number density of that bcc lattice) are drawn
+   uniformly in a periodic box with a seeded generator;
+2. they are relaxed as soft spheres of diameter ``d0`` (packing fraction
+   :data:`PACKING_FRACTION` = 0.70, just above random close packing, so
+   every particle is caged and the density uniform) by
+   :data:`PACKING_STEPS` FIRE steps, which gives an amorphous packing
+   without lattice order (no long-range order to remove);
+3. the box is cut open (free faces), the vacated region is removed,
+   and every pair closer than ``rc_bond * spacing`` is bonded, every pair
+   of bonds at a vertex shorter than ``rc_angle * spacing`` forms an angle;
+4. the rest length of each bond and the rest angle of each angle are their
+   prepared values, so the network is stress-free by construction: energy,
+   forces and virials are exactly zero at preparation.
+
+Choices the paper leaves open, with their reasons:
+
+* cut-offs: the first minimum of the pair distribution of the packing lies
+  at ``1.35 d0 = 1.18 a``; ``rc_bond = 1.2`` (in units of ``spacing``)
+  bonds the first neighbour shell (about 12 bonds per particle in the
+  bulk), and ``rc_angle = 1.0`` restricts angle arms to the first peak of
+  the pair distribution (about 8 arms, about 33 angles per vertex);
+* ``k_zeta = k_zeta_ratio * k_r * spacing^2`` with ``k_zeta_ratio = 0.01``:
+  a fixed fraction, so the energy is ``k_r`` times a fixed function of
+  the positions and the Young's modulus is linear in ``k_r``.  0.01 keeps
+  the paper's condition ``k_zeta << k_r xi0^2``: the angles add about 14 %
+  to the modulus of the central-force network and lower its Poisson's
+  ratio from the Cauchy value 0.25 to about 0.22, within the range
+  measured for agarose gels (0.1 .. 0.3); 0.1 would give 0.03;
+* ``k_r`` is not the paper's estimate ``2 xi0 Y`` but is chosen from the
+  requested modulus with a *measured* modulus per unit ``k_r``
+  (:data:`MODULUS_CALIBRATION`, re-measured by
+  :func:`asefilm.calibration.measure_modulus_per_kr`).
+
+Units: um, s, pN; moduli Pa = pN/um^2; ``k_r`` pN/um; ``k_zeta`` pN um/rad^2.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field, fields
+
+import numpy as np
+
+from . import _numba
+from .agents import ARRAY_SPECS, GEL, SYMBOLS
+from .kernels.gel import (angle_forces, angle_values, bond_forces, bond_lengths,
+                          build_angles, relax_soft_spheres, term_bounds)
+from .parameters import ParameterError
+
+__all__ = ["GelParameters", "GelNetwork", "Cylinder", "prepare_gel",
+           "biaxial_compression", "bond_stiffness_for", "MODULUS_CALIBRATION",
+           "PACKING_FRACTION", "PACKING_STEPS"]
+
+#: packing fraction of the soft spheres relaxed at preparation
+PACKING_FRACTION = 0.70
+#: FIRE steps of the preparation
+PACKING_STEPS = 60
+#: most particles :func:`prepare_gel` makes (about 3 GB of topology)
+MAX_PARTICLES = 20_000_000
+
+#: Measured Young's modulus per unit bond stiffness, in the dimensionless
+#: form ``c = E spacing / k_r`` (so ``E = c k_r / spacing``), and Poisson's
+#: ratio, of networks prepared with the settings listed here.  Measured by
+#: ``python -m asefilm.calibration --measure`` (uniaxial tests along x, y
+#: and z on 4 blocks of 18 x 18 x 18 um, seeds 0-3; interior virial stress
+#: and affine-fit strain, :func:`asefilm.calibration.measure_modulus_per_kr`).
+MODULUS_CALIBRATION = {
+    "modulus_per_kr": 2.0570,   # seeds 0-3: 2.091, 2.047, 2.052, 2.038 (spread 1.0 %)
+    "poisson_ratio": 0.218,     # seeds 0-3: 0.218, 0.217, 0.217, 0.220
+    "rc_bond": 1.2,
+    "rc_angle": 1.0,
+    "k_zeta_ratio": 0.01,
+    "packing_fraction": PACKING_FRACTION,
+    "packing_steps": PACKING_STEPS,
+    "command": "python -m asefilm.calibration --measure",
+}
+
+
+def _meta(unit, doc, low=None, high=None, low_open=True, high_open=True):
+    return {"unit": unit, "doc": doc, "low": low, "high": high,
+            "low_open": low_open, "high_open": high_open}
+
+
+@dataclass(frozen=True)
+class GelParameters:
+    """Every parameter of the gel network, validated on construction.
+
+    An invalid value raises :class:`asefilm.ParameterError` naming the
+    field, the value and the allowed range.
+
+    Parameters
+    ----------
+    R_gel : float, um
+        Radius of a gel sphere (contacts with cells and the substrate).
+        Paper: 1.0.
+    spacing : float, um
+        Particle spacing: the network has the number density ``2/spacing^3``
+        of a bcc lattice of lattice parameter ``spacing``. Paper: 1.15 R_gel.
+    E_gel : float, Pa
+        Target Young's modulus, ``10 <= E_gel <= 1e6`` (paper: 100 .. 1e5).
+        Default 1e4.
+    eta_gel : float, pN s/um
+        Stokes drag of a gel sphere, ``6 pi mu_water R_gel``. Paper: 0.02.
+    k_zeta_ratio : float
+        ``k_zeta = k_zeta_ratio k_r spacing^2``, in ``[0, 1]``; 0 removes the
+        angle term. Default 0.01.
+    rc_bond : float, units of spacing
+        Bond cut-off ``R^c_gel,2 / spacing``, in ``[1, 2]``. Default 1.2.
+    rc_angle : float, units of spacing
+        Arm cut-off of the angles ``R^c_gel,3 / spacing``, in
+        ``[0.8, rc_bond]``. Default 1.0.
+    anchor_width : float, um
+        Particles within this distance of the lateral (x, y) faces of the
+        box are anchored. Default 2.0.
+    vacate_radius : float, um
+        No gel particle centre closer than this to the founder. Default 2.5
+        (half the founder's tip-to-tip length 2.6 um plus ``R_gel``, rounded
+        up).
+    """
+
+    R_gel: float = field(default=1.0, metadata=_meta("um", "gel sphere radius", 0.0))
+    spacing: float = field(default=1.15, metadata=_meta("um", "particle spacing", 0.0))
+    E_gel: float = field(default=1.0e4, metadata=_meta(
+        "Pa", "target Young's modulus", 10.0, 1.0e6, low_open=False, high_open=False))
+    eta_gel: float = field(default=0.02, metadata=_meta("pN s/um", "gel Stokes drag", 0.0))
+    k_zeta_ratio: float = field(default=0.01, metadata=_meta(
+        "1", "angle stiffness / (k_r spacing^2)", 0.0, 1.0, low_open=False, high_open=False))
+    rc_bond: float = field(default=1.2, metadata=_meta(
+        "spacing", "bond cut-off", 1.0, 2.0, low_open=False, high_open=False))
+    rc_angle: float = field(default=1.0, metadata=_meta(
+        "spacing", "angle arm cut-off", 0.8, 2.0, low_open=False, high_open=False))
+    anchor_width: float = field(default=2.0, metadata=_meta(
+        "um", "anchoring width", 0.0, None, low_open=False))
+    vacate_radius: float = field(default=2.5, metadata=_meta(
+        "um", "vacated radius", 0.0, None, low_open=False))
+
+    def __post_init__(self):
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise ParameterError(
+                    f"GelParameters.{f.name} must be a real number, got {v!r} "
+                    f"of type {type(v).__name__}")
+            v = float(v)
+            object.__setattr__(self, f.name, v)
+            m = f.metadata
+            if not math.isfinite(v):
+                raise ParameterError(f"GelParameters.{f.name} must be finite, got {v!r}")
+            lo, hi = m["low"], m["high"]
+            bad = (lo is not None and (v <= lo if m["low_open"] else v < lo)) or \
+                  (hi is not None and (v >= hi if m["high_open"] else v > hi))
+            if bad:
+                lb = "(" if m["low_open"] else "["
+                rb = ")" if m["high_open"] else "]"
+                rng = f"{lb}{lo}, {hi if hi is not None else 'inf'}{rb}"
+                raise ParameterError(
+                    f"GelParameters.{f.name} ({m['doc']}, {m['unit']}) = {v!r} is "
+                    f"outside the allowed range {rng}")
+        if self.rc_angle > self.rc_bond:
+            raise ParameterError(
+                f"GelParameters.rc_angle = {self.rc_angle!r} must not exceed "
+                f"GelParameters.rc_bond = {self.rc_bond!r} (angle arms are bonds)")
+
+    # derived ------------------------------------------------------------
+    @property
+    def number_density(self) -> float:
+        """Particles per um^3, ``2/spacing^3``."""
+        return 2.0 / self.spacing**3
+
+    @property
+    def packing_diameter(self) -> float:
+        """Soft-sphere diameter ``d0`` of the preparation (um)."""
+        return (6.0 * PACKING_FRACTION / (math.pi * self.number_density)) ** (1.0 / 3.0)
+
+    @property
+    def bond_cutoff(self) -> float:
+        """``R^c_gel,2 = rc_bond * spacing`` (um)."""
+        return self.rc_bond * self.spacing
+
+    @property
+    def angle_cutoff(self) -> float:
+        """``R^c_gel,3 = rc_angle * spacing`` (um)."""
+        return self.rc_angle * self.spacing
+
+    @property
+    def k_r(self) -> float:
+        """Bond stiffness (pN/um) giving ``E_gel``, from :func:`bond_stiffness_for`."""
+        return bond_stiffness_for(self.E_gel, self)
+
+    @property
+    def k_zeta(self) -> float:
+        """Angle stiffness ``k_zeta_ratio k_r spacing^2`` (pN um/rad^2)."""
+        return self.k_zeta_ratio * self.k_r * self.spacing**2
+
+    @property
+    def paper_k_r(self) -> float:
+        """The paper's estimate ``2 xi0 E_gel`` with ``xi0 = 0.6`` um (pN/um), for reference."""
+        return 2.0 * 0.6 * self.E_gel
+
+    # serialisation ------------------------------------------------------
+    def to_dict(self) -> dict:
+        """Plain dict of every field (floats), for files and JSON."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "GelParameters":
+        """Inverse of :meth:`to_dict`; unknown keys are an error."""
+        if not isinstance(d, dict):
+            raise TypeError(f"GelParameters.from_dict expects a dict, got {type(d).__name__}")
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ParameterError(
+                f"unknown gel parameter name(s) {unknown}; allowed: {sorted(names)}")
+        return cls(**{k: float(v) for k, v in d.items()})
+
+    def replace(self, **changes) -> "GelParameters":
+        """A validated copy with some fields changed (typos are errors)."""
+        names = {f.name for f in fields(self)}
+        unknown = sorted(set(changes) - names)
+        if unknown:
+            raise ParameterError(
+                f"unknown gel parameter name(s) {unknown}; allowed: {sorted(names)}")
+        return dataclasses.replace(self, **changes)
+
+
+def _calibrated_for(params: GelParameters) -> bool:
+    c = MODULUS_CALIBRATION
+    return (params.rc_bond == c["rc_bond"] and params.rc_angle == c["rc_angle"]
+            and params.k_zeta_ratio == c["k_zeta_ratio"])
+
+
+def bond_stiffness_for(E_target, params: GelParameters | None = None, *,
+                       modulus_per_kr=None) -> float:
+    """Bond stiffness ``k_r`` (pN/um) whose network has Young's modulus ``E_target``.
+
+    The energy is ``k_r`` times a function of the positions alone
+    (``k_zeta`` is proportional to ``k_r``), so the modulus is
+    ``E = c k_r / spacing`` with a dimensionless ``c`` that depends only on
+    the preparation and the cut-offs.
+
+    Parameters
+    ----------
+    E_target : float, Pa
+        Requested Young's modulus, ``10 <= E_target <= 1e6``.
+    params : GelParameters, optional
+        Spacing, cut-offs and ``k_zeta_ratio``; defaults if omitted.
+    modulus_per_kr : float, optional
+        ``c`` measured for ``params`` (:func:`asefilm.calibration.measure_modulus_per_kr`).
+        Without it the stored :data:`MODULUS_CALIBRATION` is used, which is only
+        valid for its cut-offs and ``k_zeta_ratio``.
+
+    Returns
+    -------
+    float
+        ``k_r = E_target spacing / c`` (pN/um).
+    """
+    params = GelParameters() if params is None else params
+    if not isinstance(params, GelParameters):
+        raise TypeError(f"params must be GelParameters, got {type(params).__name__}")
+    E = float(E_target)
+    if not (math.isfinite(E) and 10.0 <= E <= 1.0e6):
+        raise ParameterError(f"E_target (Young's modulus, Pa) = {E_target!r} is outside "
+                             f"the allowed range [10.0, 1000000.0]")
+    if modulus_per_kr is None:
+        if not _calibrated_for(params):
+            c = MODULUS_CALIBRATION
+            raise ParameterError(
+                f"the stored modulus calibration holds for rc_bond={c['rc_bond']}, "
+                f"rc_angle={c['rc_angle']}, k_zeta_ratio={c['k_zeta_ratio']}; got "
+                f"rc_bond={params.rc_bond}, rc_angle={params.rc_angle}, "
+                f"k_zeta_ratio={params.k_zeta_ratio}: measure it with "
+                f"asefilm.calibration.measure_modulus_per_kr(params) and pass "
+                f"modulus_per_kr")
+        modulus_per_kr = MODULUS_CALIBRATION["modulus_per_kr"]
+    c = float(modulus_per_kr)
+    if not (math.isfinite(c) and c > 0):
+        raise ParameterError(f"modulus_per_kr must be finite and > 0, got {modulus_per_kr!r}")
+    return E * params.spacing / c
+
+
+@dataclass(frozen=True)
+class Cylinder:
+    """A vertical (z-axis) cylinder ``(x-cx)^2 + (y-cy)^2 < radius^2`` (um)."""
+
+    center: tuple = (0.0, 0.0)
+    radius: float = 20.0
+
+    def __post_init__(self):
+        c = tuple(float(v) for v in self.center)
+        if len(c) != 2 or not all(math.isfinite(v) for v in c):
+            raise ValueError(f"Cylinder.center must be two finite numbers (x, y) in um, "
+                             f"got {self.center!r}")
+        r = float(self.radius)
+        if not (math.isfinite(r) and r > 0):
+            raise ValueError(f"Cylinder.radius must be finite and > 0 um, got {self.radius!r}")
+        object.__setattr__(self, "center", c)
+        object.__setattr__(self, "radius", r)
+
+    def __call__(self, x):
+        x = np.asarray(x, float)
+        return (x[:, 0] - self.center[0])**2 + (x[:, 1] - self.center[1])**2 < self.radius**2
+
+
+@dataclass
+class GelNetwork:
+    """A bonded gel network; topology refers to gel atom indices ``0..G-1``.
+
+    Attributes
+    ----------
+    positions : (G, 3) float64, um
+    bonds : (B, 2) int64
+        Atom indices, ``i < j``.
+    rest_lengths : (B,) float64, um
+    k_bond : (B,) float64, pN/um
+    angles : (A, 3) int64
+        ``i, j, k`` with the vertex ``j``.
+    rest_angles : (A,) float64, rad
+    k_angle : (A,) float64, pN um/rad^2
+    anchored : (G,) bool
+        Particles held fixed (near the lateral faces of the box).
+    params : GelParameters
+    extent : (3,) float, um
+        The box ``(Lx, Ly, Lz)``: centred on the origin, or ``0 <= z <= Lz``
+        with a substrate.
+    substrate : bool
+    seed : int
+    """
+
+    positions: np.ndarray
+    bonds: np.ndarray
+    rest_lengths: np.ndarray
+    k_bond: np.ndarray
+    angles: np.ndarray
+    rest_angles: np.ndarray
+    k_angle: np.ndarray
+    anchored: np.ndarray
+    params: GelParameters
+    extent: tuple
+    substrate: bool = False
+    seed: int = 0
+
+    @property
+    def n_particles(self) -> int:
+        return int(self.positions.shape[0])
+
+    def compute(self, positions=None, *, want_virial=False, terms=("bonds", "angles")):
+        """Energies, forces and virials of the network at ``positions``.
+
+        Parameters
+        ----------
+        positions : (G, 3) array_like, um, optional
+            Default: the prepared positions.
+        want_virial : bool
+            Also return per-agent virials (centroid convention,
+            :mod:`asefilm.kernels.gel`).
+        terms : sequence of {"bonds", "angles"}
+
+        Returns
+        -------
+        dict
+            ``energy`` (pN um), ``energies`` (G,) pN um, ``forces`` (G, 3) pN,
+            and ``virials`` (G, 3, 3) pN um when asked for.
+        """
+        x = self.positions if positions is None else np.ascontiguousarray(positions, float)
+        G = self.n_particles
+        if x.shape != (G, 3):
+            raise ValueError(f"positions must have shape ({G}, 3), got {x.shape}")
+        unknown = [t for t in terms if t not in ("bonds", "angles")]
+        if unknown:
+            raise ValueError(f"terms {unknown} unknown; allowed: ['bonds', 'angles']")
+        nth = _numba.num_threads()
+        E = np.zeros(G)
+        F = np.zeros((G, 3))
+        W = np.zeros((G, 3, 3)) if want_virial else None
+        if "bonds" in terms and len(self.bonds):
+            e, f, w = bond_forces(G + len(self.bonds) // 8, x, self.bonds, self.rest_lengths,
+                                  self.k_bond, term_bounds(len(self.bonds), nth), want_virial)
+            E += e
+            F += f
+            if want_virial:
+                W += w
+        if "angles" in terms and len(self.angles):
+            e, f, w = angle_forces(G + len(self.angles) // 8, x, self.angles, self.rest_angles,
+                                   self.k_angle, term_bounds(len(self.angles), nth), want_virial)
+            E += e
+            F += f
+            if want_virial:
+                W += w
+        out = {"energy": float(E.sum()), "energies": E, "forces": F}
+        if want_virial:
+            out["virials"] = W
+        return out
+
+    def soften(self, factor, region) -> "GelNetwork":
+        """A copy with stiffnesses divided by ``factor`` inside ``region``.
+
+        A bond is softened when its midpoint lies in the region, an angle when
+        its vertex does (paper: a cylinder of radius 20 um, 10-25x softer).
+
+        Parameters
+        ----------
+        factor : float
+            Softening factor, ``factor >= 1`` (10 makes the region 10x softer).
+        region : Cylinder or callable
+            ``region(points) -> (M,) bool`` for (M, 3) points in um.
+        """
+        f = float(factor)
+        if not (math.isfinite(f) and f >= 1.0):
+            raise ValueError(f"factor (softening factor) must be finite and >= 1, got {factor!r}")
+        if not callable(region):
+            raise TypeError(f"region must be a Cylinder or a callable points -> mask, "
+                            f"got {type(region).__name__}")
+        x = self.positions
+        mid = 0.5 * (x[self.bonds[:, 0]] + x[self.bonds[:, 1]])
+        mb = np.asarray(region(mid), bool)
+        ma = np.asarray(region(x[self.angles[:, 1]]), bool) if len(self.angles) else \
+            np.zeros(0, bool)
+        if mb.shape != (len(self.bonds),) or ma.shape != (len(self.angles),):
+            raise ValueError("region must return one bool per point")
+        kb = self.k_bond.copy()
+        ka = self.k_angle.copy()
+        kb[mb] /= f
+        ka[ma] /= f
+        return dataclasses.replace(self, k_bond=kb, k_angle=ka)
+
+    def to_atoms(self):
+        """The gel particles as ``ase.Atoms`` agents (:data:`asefilm.agents.ARRAY_SPECS`).
+
+        ``species = GEL``, zero directors and lengths, radius ``R_gel``,
+        ``cell_id = parent_id = -1``, the anchored mask; symbol ``O``.
+        """
+        from ase import Atoms
+
+        G = self.n_particles
+        atoms = Atoms(SYMBOLS[GEL] * G if G else "", positions=self.positions)
+        atoms.set_momenta(np.zeros((G, 3)))
+        for name, (dtype, shape, fill) in ARRAY_SPECS.items():
+            atoms.new_array(name, np.full((G,) + shape, fill, dtype=dtype))
+        atoms.arrays["species"][:] = GEL
+        atoms.arrays["radius"][:] = self.params.R_gel
+        atoms.arrays["anchored"][:] = self.anchored
+        atoms.info["time"] = 0.0
+        atoms.info["next_cell_id"] = 0
+        return atoms
+
+
+def _extent(extent, params):
+    try:
+        e = np.asarray(extent, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"extent must be three lengths (Lx, Ly, Lz) in um, got {extent!r}")
+    if e.shape != (3,) or not np.all(np.isfinite(e)):
+        raise ValueError(f"extent must be three finite lengths (Lx, Ly, Lz) in um, got {extent!r}")
+    lo = 4.0 * params.spacing
+    if np.any(e < lo):
+        raise ValueError(f"extent = {tuple(float(v) for v in e)} um: every side must be at "
+                         f"least 4 spacing = {lo:.6g} um")
+    return e
+
+
+def prepare_gel(params: GelParameters | None = None, extent=(20.0, 20.0, 20.0), *, seed,
+                vacate_center=(0.0, 0.0, 0.0), vacate_radius=None, shape="sphere",
+                substrate=False, anchor_width=None, k_r=None) -> GelNetwork:
+    """An amorphous, stress-free gel network filling a box (see module docstring).
+
+    Parameters
+    ----------
+    params : GelParameters, optional
+        Defaults if omitted.
+    extent : (3,) array_like, um
+        Box ``(Lx, Ly, Lz)``, centred on the origin; with ``substrate`` the
+        box spans ``0 <= z <= Lz`` and particle centres ``R_gel <= z <= Lz``
+        (no overlap with the substrate plane z = 0). Each side at least
+        ``4 spacing``.
+    seed : int
+        Seed of the generator; the same seed gives the same network, bit for bit.
+    vacate_center : (3,) array_like, um
+        Centre of the vacated region (the founder), inside the box.
+    vacate_radius : float, um, optional
+        No particle centre closer than this to ``vacate_center``; default
+        ``params.vacate_radius``; 0 vacates nothing.  Smaller than half the
+        smallest side of the box.
+    shape : {"sphere", "hemisphere"}
+        Vacated region: a ball (G-I) or the half ball ``z >= vacate_center z`` (G-II).
+    substrate : bool
+        Box above the substrate plane z = 0 (G-II).
+    anchor_width : float, um, optional
+        Anchor particles within this distance of the faces ``x = +-Lx/2``,
+        ``y = +-Ly/2``; default ``params.anchor_width``; below half of the
+        smaller lateral side.
+    k_r : float, pN/um, optional
+        Bond stiffness; default ``params.k_r`` (from ``E_gel`` and the stored
+        calibration).  ``k_zeta`` follows as ``k_zeta_ratio k_r spacing^2``.
+
+    Returns
+    -------
+    GelNetwork
+
+    Examples
+    --------
+    >>> from asefilm.gel import GelParameters, prepare_gel
+    >>> net = prepare_gel(GelParameters(), (8.0, 8.0, 8.0), seed=1, vacate_radius=2.0)
+    >>> abs(net.compute()["energy"]) < 1e-20
+    True
+    """
+    params = GelParameters() if params is None else params
+    if not isinstance(params, GelParameters):
+        raise TypeError(f"params must be GelParameters, got {type(params).__name__}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+        raise TypeError(f"seed must be an int, got {seed!r}")
+    e = _extent(extent, params)
+    if shape not in ("sphere", "hemisphere"):
+        raise ValueError(f"shape must be 'sphere' or 'hemisphere', got {shape!r}")
+    rv = params.vacate_radius if vacate_radius is None else float(vacate_radius)
+    if not (math.isfinite(rv) and 0.0 <= rv < 0.5 * e.min()):
+        raise ValueError(f"vacate_radius = {vacate_radius!r} um must be in [0, {0.5 * e.min():.6g}) "
+                         f"um (half the smallest side of the box {tuple(float(v) for v in e)})")
+    c = np.asarray(vacate_center, float)
+    lo = np.array([-e[0] / 2, -e[1] / 2, 0.0 if substrate else -e[2] / 2])
+    hi = lo + e
+    if c.shape != (3,) or not np.all(np.isfinite(c)) or np.any(c < lo) or np.any(c > hi):
+        raise ValueError(f"vacate_center = {vacate_center!r} um must be a point inside the box "
+                         f"{lo.tolist()} .. {hi.tolist()}")
+    aw = params.anchor_width if anchor_width is None else float(anchor_width)
+    if not (math.isfinite(aw) and 0.0 <= aw < 0.5 * min(e[0], e[1])):
+        raise ValueError(f"anchor_width = {anchor_width!r} um must be in "
+                         f"[0, {0.5 * min(e[0], e[1]):.6g}) um (half the smaller lateral side)")
+    if k_r is None:
+        k_r = params.k_r
+    else:
+        k_r = float(k_r)
+        if not (math.isfinite(k_r) and k_r > 0):
+            raise ValueError(f"k_r (bond stiffness, pN/um) must be finite and > 0, got {k_r!r}")
+    # the periodic box in which the packing is made
+    box = e.copy()
+    base = lo.copy()
+    if substrate:
+        box[2] = e[2] - params.R_gel
+        base[2] = params.R_gel
+        if box[2] < 4.0 * params.spacing:
+            raise ValueError(f"extent z = {e[2]!r} um leaves {box[2]:.6g} um above the "
+                             f"substrate layer R_gel; at least 4 spacing = "
+                             f"{4.0 * params.spacing:.6g} um are needed")
+    G = int(round(params.number_density * float(np.prod(box))))
+    if G > MAX_PARTICLES:
+        raise ValueError(f"extent = {tuple(float(v) for v in e)} um holds {G} particles at "
+                         f"spacing {params.spacing} um, more than MAX_PARTICLES = {MAX_PARTICLES}")
+    rng = np.random.default_rng(seed)
+    x = rng.random((G, 3)) * box
+    # spatial order (blocks of ~4 spacing) for memory locality in the kernels
+    blk = np.floor(x / (4.0 * params.spacing)).astype(np.int64)
+    nblk = blk.max(axis=0) + 1
+    x = x[np.argsort((blk[:, 0] * nblk[1] + blk[:, 1]) * nblk[2] + blk[:, 2], kind="stable")]
+    x = np.ascontiguousarray(x)
+    d0 = params.packing_diameter
+    relax_soft_spheres(x, box, d0, 0.5 * d0, PACKING_STEPS)
+    x += base
+    if rv > 0:
+        r2 = np.sum((x - c) ** 2, axis=1)
+        gone = r2 < rv * rv
+        if shape == "hemisphere":
+            gone &= x[:, 2] >= c[2]
+        x = x[~gone]
+    bonds = _bonds(x, params.bond_cutoff)
+    # a particle left without bonds (a corner of the box) would float free
+    deg = np.bincount(bonds.ravel(), minlength=len(x))
+    if np.any(deg == 0):
+        x = x[deg > 0]
+        bonds = _bonds(x, params.bond_cutoff)
+    x = np.ascontiguousarray(x)
+    rest = bond_lengths(x, bonds)
+    if params.k_zeta_ratio > 0:
+        angles = build_angles(len(x), bonds, rest, params.angle_cutoff)
+    else:
+        angles = np.zeros((0, 3), np.int64)
+    theta0 = angle_values(x, angles)
+    anchored = (np.abs(x[:, 0]) > 0.5 * e[0] - aw) | (np.abs(x[:, 1]) > 0.5 * e[1] - aw)
+    return GelNetwork(positions=x, bonds=bonds, rest_lengths=rest,
+                      k_bond=np.full(len(bonds), k_r),
+                      angles=angles, rest_angles=theta0,
+                      k_angle=np.full(len(angles), params.k_zeta_ratio * k_r * params.spacing**2),
+                      anchored=anchored, params=params, extent=tuple(float(v) for v in e),
+                      substrate=bool(substrate), seed=int(seed))
+
+
+def _bonds(x, cutoff):
+    from scipy.spatial import cKDTree
+
+    pairs = cKDTree(x).query_pairs(cutoff, output_type="ndarray").astype(np.int64)
+    pairs.sort(axis=1)
+    order = np.lexsort((pairs[:, 1], pairs[:, 0]))
+    return np.ascontiguousarray(pairs[order])
+
+
+def biaxial_compression(network: GelNetwork, strain=0.2, *, positions=None,
+                        center=(0.0, 0.0)) -> np.ndarray:
+    """Positions with the anchored particles moved by a lateral biaxial strain.
+
+    ``x -> cx + (1 - strain)(x - cx)``, ``y -> cy + (1 - strain)(y - cy)`` for
+    anchored particles; the others are left where they are (the dynamics
+    relaxes them).  Paper: ``dLx/Lx = dLy/Ly = 0.2``.
+
+    Parameters
+    ----------
+    network : GelNetwork
+    strain : float
+        Compressive strain of the lateral boundary, ``0 <= strain < 1``
+        (negative values stretch, down to -1).
+    positions : (G, 3) array_like, um, optional
+        Current gel positions (default: the prepared ones).
+    center : (2,) array_like, um
+        Fixed point of the compression in the x-y plane.
+
+    Returns
+    -------
+    (G, 3) float64 ndarray, um
+    """
+    s = float(strain)
+    if not (math.isfinite(s) and -1.0 < s < 1.0):
+        raise ValueError(f"strain = {strain!r} must be in (-1, 1) (compression positive)")
+    x = network.positions if positions is None else np.asarray(positions, float)
+    if x.shape != network.positions.shape:
+        raise ValueError(f"positions must have shape {network.positions.shape}, got {x.shape}")
+    cxy = np.asarray(center, float)
+    if cxy.shape != (2,) or not np.all(np.isfinite(cxy)):
+        raise ValueError(f"center must be two finite numbers (x, y) in um, got {center!r}")
+    out = np.array(x, dtype=float, copy=True)
+    a = network.anchored
+    out[a, :2] = cxy + (1.0 - s) * (out[a, :2] - cxy)
+    return out

@@ -1,0 +1,558 @@
+"""Gel-gel kernels: harmonic bonds, harmonic bond angles, network building.
+
+Energies (paper, supplementary text, "Gel-gel interactions")::
+
+    E_2 = sum_b  k_b/2 (xi_b - xi0_b)^2          xi_b = |x_i - x_j|
+    E_3 = sum_a  k_a/2 (zeta_a - zeta0_a)^2      zeta_a = angle i-j-k at vertex j
+
+Forces are the exact negative gradients.  Per-agent virials follow the
+convention of the whole engine (:mod:`asefilm.kernels.cellcell`): each term
+``t`` with members ``m`` and centroid ``c_t`` (the bond midpoint, the
+triangle centroid) gives member ``m`` the share ``(c_t - x_m) (x) f_m``.
+Because the forces of a term sum to zero, the shares of one term sum to
+``-sum_m x_m (x) f_m``, the exact virial of the term, independent of the
+origin; ``W_i / V_i`` is then a stress positive in tension, as for the
+calculator's ``virials``.
+
+Kernels take arrays and return arrays.  Terms are split into ``bounds``
+ranges, one per thread, each with private accumulation buffers that are
+summed in a second pass, so the parallel variants are race-free.
+"""
+import math
+
+import numpy as np
+
+from .._numba import JIT, dual, njit, prange
+
+
+def term_bounds(nterms: int, nchunks: int) -> np.ndarray:
+    """Split ``nterms`` terms into ``nchunks`` contiguous ranges (int64, nchunks+1)."""
+    nchunks = max(1, int(nchunks))
+    return np.linspace(0, int(nterms), nchunks + 1).astype(np.int64)
+
+
+@dual
+def bond_forces(x, bonds, rest, k, bounds, want_virial):
+    """Harmonic bonds ``k/2 (|x_i - x_j| - rest)^2``.
+
+    Parameters
+    ----------
+    x : (G, 3) float64, um
+        Positions.
+    bonds : (B, 2) int64
+        Atom indices ``i, j`` of each bond.
+    rest : (B,) float64, um
+        Rest lengths.
+    k : (B,) float64, pN/um
+        Bond stiffnesses.
+    bounds : (nchunks+1,) int64
+        Bond ranges, one per thread (:func:`term_bounds`).
+    want_virial : bool
+        Also compute the per-agent virials.
+
+    Returns
+    -------
+    energies (G,) pN um (half of each bond to each end), forces (G, 3) pN,
+    virials (G, 3, 3) pN um (shape (0, 3, 3) unless ``want_virial``).
+    """
+    n = x.shape[0]
+    nch = bounds.shape[0] - 1
+    nv = n if want_virial else 0
+    Eb = np.zeros((nch, n))
+    Fb = np.zeros((nch, n, 3))
+    Wb = np.zeros((nch, nv, 3, 3))
+    for c in prange(nch):
+        for b in range(bounds[c], bounds[c + 1]):
+            i = bonds[b, 0]
+            j = bonds[b, 1]
+            dx = x[i, 0] - x[j, 0]
+            dy = x[i, 1] - x[j, 1]
+            dz = x[i, 2] - x[j, 2]
+            r = math.sqrt(dx * dx + dy * dy + dz * dz)
+            s = r - rest[b]
+            e = 0.5 * k[b] * s * s
+            Eb[c, i] += 0.5 * e
+            Eb[c, j] += 0.5 * e
+            if r > 0.0:
+                g = -k[b] * s / r  # force on i = g * (x_i - x_j)
+            else:  # coincident ends: no direction, the force is a subgradient 0
+                g = 0.0
+            fx = g * dx
+            fy = g * dy
+            fz = g * dz
+            Fb[c, i, 0] += fx
+            Fb[c, i, 1] += fy
+            Fb[c, i, 2] += fz
+            Fb[c, j, 0] -= fx
+            Fb[c, j, 1] -= fy
+            Fb[c, j, 2] -= fz
+            if want_virial:
+                # (c - x_i) (x) f_i = (-d/2) (x) f ; (c - x_j) (x) (-f) = same
+                d = (dx, dy, dz)
+                f = (fx, fy, fz)
+                for a in range(3):
+                    for q in range(3):
+                        w = -0.5 * d[a] * f[q]
+                        Wb[c, i, a, q] += w
+                        Wb[c, j, a, q] += w
+    E = np.zeros(n)
+    F = np.zeros((n, 3))
+    W = np.zeros((nv, 3, 3))
+    for i in prange(n):
+        for c in range(nch):
+            E[i] += Eb[c, i]
+            for a in range(3):
+                F[i, a] += Fb[c, i, a]
+            if want_virial:
+                for a in range(3):
+                    for q in range(3):
+                        W[i, a, q] += Wb[c, i, a, q]
+    return E, F, W
+
+
+@njit(**JIT)
+def _perp_unit(ax, ay, az):
+    """A unit vector perpendicular to (ax, ay, az) (any non-zero vector)."""
+    # cross with the coordinate axis least aligned with a
+    if abs(ax) <= abs(ay) and abs(ax) <= abs(az):
+        px, py, pz = 0.0, az, -ay
+    elif abs(ay) <= abs(az):
+        px, py, pz = -az, 0.0, ax
+    else:
+        px, py, pz = ay, -ax, 0.0
+    nn = math.sqrt(px * px + py * py + pz * pz)
+    return px / nn, py / nn, pz / nn
+
+
+@dual
+def angle_forces(x, angles, rest, k, bounds, want_virial):
+    """Harmonic bond angles ``k/2 (zeta - rest)^2``, zeta the angle i-j-k at j.
+
+    ``zeta = atan2(|a x b|, a . b)`` with ``a = x_i - x_j``, ``b = x_k - x_j``
+    is accurate at every angle.  The gradient is written with the unit
+    normal ``n = a x b/|a x b|`` of the plane of the angle,
+    ``d zeta/d x_i = -(n x a)/|a|^2``, ``d zeta/d x_k = -(b x n)/|b|^2``, so
+    near-collinear configurations (zeta near 0 or pi) give finite forces
+    and no NaN.  Exactly collinear, where zeta is not differentiable, a
+    fixed perpendicular of ``a`` serves as ``n`` for both arms: the forces
+    are then a one-sided derivative, still summing to zero with zero torque.
+
+    Parameters
+    ----------
+    x : (G, 3) float64, um
+        Positions.
+    angles : (A, 3) int64
+        Atom indices ``i, j, k``; ``j`` is the vertex.
+    rest : (A,) float64, rad
+        Rest angles.
+    k : (A,) float64, pN um/rad^2
+        Angle stiffnesses.
+    bounds : (nchunks+1,) int64
+        Angle ranges, one per thread (:func:`term_bounds`).
+    want_virial : bool
+        Also compute the per-agent virials (centroid convention).
+
+    Returns
+    -------
+    energies (G,) pN um (a third of each term to each member), forces
+    (G, 3) pN, virials (G, 3, 3) pN um (shape (0, 3, 3) unless ``want_virial``).
+    """
+    n = x.shape[0]
+    nch = bounds.shape[0] - 1
+    nv = n if want_virial else 0
+    Eb = np.zeros((nch, n))
+    Fb = np.zeros((nch, n, 3))
+    Wb = np.zeros((nch, nv, 3, 3))
+    third = 1.0 / 3.0
+    for c in prange(nch):
+        for t in range(bounds[c], bounds[c + 1]):
+            i = angles[t, 0]
+            j = angles[t, 1]
+            m = angles[t, 2]
+            ax = x[i, 0] - x[j, 0]
+            ay = x[i, 1] - x[j, 1]
+            az = x[i, 2] - x[j, 2]
+            bx = x[m, 0] - x[j, 0]
+            by = x[m, 1] - x[j, 1]
+            bz = x[m, 2] - x[j, 2]
+            a2 = ax * ax + ay * ay + az * az
+            b2 = bx * bx + by * by + bz * bz
+            cx = ay * bz - az * by
+            cy = az * bx - ax * bz
+            cz = ax * by - ay * bx
+            cn = math.sqrt(cx * cx + cy * cy + cz * cz)
+            dot = ax * bx + ay * by + az * bz
+            zeta = math.atan2(cn, dot)
+            s = zeta - rest[t]
+            e = 0.5 * k[t] * s * s
+            Eb[c, i] += third * e
+            Eb[c, j] += third * e
+            Eb[c, m] += third * e
+            if a2 == 0.0 or b2 == 0.0:
+                continue  # a member on the vertex: the angle is undefined
+            if cn > 1e-300 and cn > 1e-14 * math.sqrt(a2 * b2):
+                nx = cx / cn
+                ny = cy / cn
+                nz = cz / cn
+            else:
+                nx, ny, nz = _perp_unit(ax, ay, az)
+            # f_i = k s (n x a)/|a|^2 ; f_k = k s (b x n)/|b|^2
+            gi = k[t] * s / a2
+            gk = k[t] * s / b2
+            fix = gi * (ny * az - nz * ay)
+            fiy = gi * (nz * ax - nx * az)
+            fiz = gi * (nx * ay - ny * ax)
+            fkx = gk * (by * nz - bz * ny)
+            fky = gk * (bz * nx - bx * nz)
+            fkz = gk * (bx * ny - by * nx)
+            Fb[c, i, 0] += fix
+            Fb[c, i, 1] += fiy
+            Fb[c, i, 2] += fiz
+            Fb[c, m, 0] += fkx
+            Fb[c, m, 1] += fky
+            Fb[c, m, 2] += fkz
+            Fb[c, j, 0] -= fix + fkx
+            Fb[c, j, 1] -= fiy + fky
+            Fb[c, j, 2] -= fiz + fkz
+            if want_virial:
+                # centroid relative to the vertex: g = (a + b)/3
+                gx = (ax + bx) * third
+                gy = (ay + by) * third
+                gz = (az + bz) * third
+                ri = (gx - ax, gy - ay, gz - az)
+                rj = (gx, gy, gz)
+                rk = (gx - bx, gy - by, gz - bz)
+                fi = (fix, fiy, fiz)
+                fk = (fkx, fky, fkz)
+                fj = (-fix - fkx, -fiy - fky, -fiz - fkz)
+                for p in range(3):
+                    for q in range(3):
+                        Wb[c, i, p, q] += ri[p] * fi[q]
+                        Wb[c, j, p, q] += rj[p] * fj[q]
+                        Wb[c, m, p, q] += rk[p] * fk[q]
+    E = np.zeros(n)
+    F = np.zeros((n, 3))
+    W = np.zeros((nv, 3, 3))
+    for i in prange(n):
+        for c in range(nch):
+            E[i] += Eb[c, i]
+            for a in range(3):
+                F[i, a] += Fb[c, i, a]
+            if want_virial:
+                for a in range(3):
+                    for q in range(3):
+                        W[i, a, q] += Wb[c, i, a, q]
+    return E, F, W
+
+
+@njit(**JIT)
+def bond_lengths(x, bonds):
+    """Lengths ``|x_i - x_j|`` of bonds (B,) (um)."""
+    nb = bonds.shape[0]
+    out = np.empty(nb)
+    for b in range(nb):
+        i = bonds[b, 0]
+        j = bonds[b, 1]
+        s = 0.0
+        for d in range(3):
+            t = x[i, d] - x[j, d]
+            s += t * t
+        out[b] = math.sqrt(s)
+    return out
+
+
+@njit(**JIT)
+def angle_values(x, angles):
+    """Angles i-j-k at the vertex j (A,) (rad), ``atan2(|a x b|, a.b)``."""
+    na = angles.shape[0]
+    out = np.empty(na)
+    for t in range(na):
+        i = angles[t, 0]
+        j = angles[t, 1]
+        m = angles[t, 2]
+        ax = x[i, 0] - x[j, 0]
+        ay = x[i, 1] - x[j, 1]
+        az = x[i, 2] - x[j, 2]
+        bx = x[m, 0] - x[j, 0]
+        by = x[m, 1] - x[j, 1]
+        bz = x[m, 2] - x[j, 2]
+        cx = ay * bz - az * by
+        cy = az * bx - ax * bz
+        cz = ax * by - ay * bx
+        out[t] = math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz),
+                            ax * bx + ay * by + az * bz)
+    return out
+
+
+@njit(**JIT)
+def build_angles(n, bonds, lengths, cutoff):
+    """All angles i-j-k whose two arms are bonds shorter than ``cutoff``.
+
+    Parameters
+    ----------
+    n : int
+        Number of particles.
+    bonds : (B, 2) int64
+        Bonds (each pair once).
+    lengths : (B,) float64, um
+        Bond lengths.
+    cutoff : float, um
+        Arms of an angle are bonds with length below ``cutoff``.
+
+    Returns
+    -------
+    (A, 3) int64 angles, ``i < k``, vertex ``j`` in the middle, sorted by vertex.
+    """
+    deg = np.zeros(n + 1, np.int64)
+    for b in range(bonds.shape[0]):
+        if lengths[b] < cutoff:
+            deg[bonds[b, 0] + 1] += 1
+            deg[bonds[b, 1] + 1] += 1
+    for i in range(n):
+        deg[i + 1] += deg[i]
+    nbr = np.empty(deg[n], np.int64)
+    fill = deg[:-1].copy()
+    for b in range(bonds.shape[0]):
+        if lengths[b] < cutoff:
+            i = bonds[b, 0]
+            j = bonds[b, 1]
+            nbr[fill[i]] = j
+            fill[i] += 1
+            nbr[fill[j]] = i
+            fill[j] += 1
+    total = 0
+    for j in range(n):
+        d = deg[j + 1] - deg[j]
+        total += d * (d - 1) // 2
+    out = np.empty((total, 3), np.int64)
+    t = 0
+    for j in range(n):
+        lo = deg[j]
+        hi = deg[j + 1]
+        row = np.sort(nbr[lo:hi])
+        for p in range(row.shape[0]):
+            for q in range(p + 1, row.shape[0]):
+                out[t, 0] = row[p]
+                out[t, 1] = j
+                out[t, 2] = row[q]
+                t += 1
+    return out
+
+
+@njit(**JIT)
+def _min_image(d, L):
+    if d > 0.5 * L:
+        return d - L
+    if d < -0.5 * L:
+        return d + L
+    return d
+
+
+@njit(**JIT)
+def soft_repulsion_periodic(x, pairs, d0, box, F):
+    """Soft spheres ``(1 - r/d0)^2 / 2`` in a periodic box; fills ``F``, returns E.
+
+    Used only to prepare amorphous packings.  ``pairs`` (P, 2) is a Verlet
+    list (a pair farther than ``d0`` contributes nothing), ``box`` (3,) the
+    periodic lengths (um), positions within one box length of ``[0, box)``;
+    energies are in units of the (unit) stiffness.
+    """
+    n = x.shape[0]
+    for i in range(n):
+        F[i, 0] = 0.0
+        F[i, 1] = 0.0
+        F[i, 2] = 0.0
+    E = 0.0
+    Lx, Ly, Lz = box[0], box[1], box[2]
+    d02 = d0 * d0
+    for p in range(pairs.shape[0]):
+        i = pairs[p, 0]
+        j = pairs[p, 1]
+        dx = _min_image(x[i, 0] - x[j, 0], Lx)
+        dy = _min_image(x[i, 1] - x[j, 1], Ly)
+        dz = _min_image(x[i, 2] - x[j, 2], Lz)
+        r2 = dx * dx + dy * dy + dz * dz
+        if r2 >= d02 or r2 == 0.0:
+            continue
+        r = math.sqrt(r2)
+        s = 1.0 - r / d0
+        E += 0.5 * s * s
+        g = s / (d0 * r)
+        F[i, 0] += g * dx
+        F[i, 1] += g * dy
+        F[i, 2] += g * dz
+        F[j, 0] -= g * dx
+        F[j, 1] -= g * dy
+        F[j, 2] -= g * dz
+    return E
+
+
+@njit(**JIT)
+def periodic_pairs(x, box, rc):
+    """Half list (P, 2) int64 of pairs closer than ``rc`` (minimum image).
+
+    A periodic cell list with at least three cells per direction; every
+    ``box`` length must exceed ``3 rc``.  Positions are wrapped here.
+    """
+    n = x.shape[0]
+    nb = np.empty(3, np.int64)
+    for a in range(3):
+        nb[a] = max(3, int(box[a] / rc))
+    nbt = nb[0] * nb[1] * nb[2]
+    xs = np.empty((n, 3))
+    cell = np.empty(n, np.int64)
+    for i in range(n):
+        ci = np.empty(3, np.int64)
+        for a in range(3):
+            v = x[i, a] - box[a] * math.floor(x[i, a] / box[a])
+            ci[a] = min(int(v / box[a] * nb[a]), nb[a] - 1)
+        cell[i] = (ci[0] * nb[1] + ci[1]) * nb[2] + ci[2]
+    start = np.zeros(nbt + 1, np.int64)
+    for i in range(n):
+        start[cell[i] + 1] += 1
+    for c in range(nbt):
+        start[c + 1] += start[c]
+    order = np.empty(n, np.int64)
+    fill = start[:-1].copy()
+    for i in range(n):
+        order[fill[cell[i]]] = i
+        fill[cell[i]] += 1
+    for q in range(n):
+        i = order[q]
+        for a in range(3):
+            xs[q, a] = x[i, a] - box[a] * math.floor(x[i, a] / box[a])
+    rc2 = rc * rc
+    out = np.empty((n * 16 + 16, 2), np.int64)
+    m = 0
+    for cx in range(nb[0]):
+        for cy in range(nb[1]):
+            for cz in range(nb[2]):
+                c = (cx * nb[1] + cy) * nb[2] + cz
+                for ox in range(-1, 2):
+                    gx = cx + ox
+                    sx = 0.0
+                    if gx < 0:
+                        gx += nb[0]
+                        sx = -box[0]
+                    elif gx >= nb[0]:
+                        gx -= nb[0]
+                        sx = box[0]
+                    for oy in range(-1, 2):
+                        gy = cy + oy
+                        sy = 0.0
+                        if gy < 0:
+                            gy += nb[1]
+                            sy = -box[1]
+                        elif gy >= nb[1]:
+                            gy -= nb[1]
+                            sy = box[1]
+                        for oz in range(-1, 2):
+                            gz = cz + oz
+                            sz = 0.0
+                            if gz < 0:
+                                gz += nb[2]
+                                sz = -box[2]
+                            elif gz >= nb[2]:
+                                gz -= nb[2]
+                                sz = box[2]
+                            c2 = (gx * nb[1] + gy) * nb[2] + gz
+                            for p in range(start[c], start[c + 1]):
+                                for q in range(start[c2], start[c2 + 1]):
+                                    if q <= p:
+                                        continue
+                                    dx = xs[p, 0] - xs[q, 0] - sx
+                                    dy = xs[p, 1] - xs[q, 1] - sy
+                                    dz = xs[p, 2] - xs[q, 2] - sz
+                                    if dx * dx + dy * dy + dz * dz < rc2:
+                                        if m == out.shape[0]:
+                                            bigger = np.empty((2 * m, 2), np.int64)
+                                            bigger[:m] = out[:m]
+                                            out = bigger
+                                        out[m, 0] = order[p]
+                                        out[m, 1] = order[q]
+                                        m += 1
+    return out[:m].copy()
+
+
+@njit(**JIT)
+def relax_soft_spheres(x, box, d0, skin, nsteps):
+    """FIRE minimisation of soft spheres of diameter ``d0`` in a periodic box.
+
+    Parameters
+    ----------
+    x : (G, 3) float64, um
+        Start positions, modified in place and wrapped into ``[0, box)``.
+    box : (3,) float64, um
+        Periodic lengths, each above ``3 (d0 + skin)``.
+    d0 : float, um
+        Sphere diameter (range of the repulsion).
+    skin : float, um
+        Verlet skin; the pair list is rebuilt when a particle has moved by
+        more than ``skin/2``.
+    nsteps : int
+        FIRE steps (Bitzek et al., PRL 97, 170201 (2006), standard constants).
+
+    Returns
+    -------
+    energy per particle at the end (units of the unit stiffness), number of
+    list builds.
+    """
+    n = x.shape[0]
+    v = np.zeros((n, 3))
+    F = np.zeros((n, 3))
+    ref = x.copy()
+    pairs = periodic_pairs(x, box, d0 + skin)
+    nbuild = 1
+    dt = 0.1 * d0
+    dtmax = 0.3 * d0
+    alpha = 0.1
+    npos = 0
+    lim2 = (0.5 * skin) ** 2
+    E = 0.0
+    for step in range(nsteps):
+        dmax2 = 0.0
+        for i in range(n):
+            s = 0.0
+            for a in range(3):
+                t = _min_image(x[i, a] - ref[i, a], box[a])
+                s += t * t
+            if s > dmax2:
+                dmax2 = s
+        if dmax2 > lim2:
+            for i in range(n):
+                for a in range(3):
+                    x[i, a] -= box[a] * math.floor(x[i, a] / box[a])
+                    ref[i, a] = x[i, a]
+            pairs = periodic_pairs(x, box, d0 + skin)
+            nbuild += 1
+        E = soft_repulsion_periodic(x, pairs, d0, box, F)
+        P = 0.0
+        fn2 = 0.0
+        vn2 = 0.0
+        for i in range(n):
+            for a in range(3):
+                P += F[i, a] * v[i, a]
+                fn2 += F[i, a] * F[i, a]
+                vn2 += v[i, a] * v[i, a]
+        if P > 0.0:
+            mix = alpha * math.sqrt(vn2) / max(math.sqrt(fn2), 1e-300)
+            for i in range(n):
+                for a in range(3):
+                    v[i, a] = (1.0 - alpha) * v[i, a] + mix * F[i, a]
+            npos += 1
+            if npos > 5:
+                dt = min(dt * 1.1, dtmax)
+                alpha *= 0.99
+        else:
+            v[:] = 0.0
+            dt *= 0.5
+            alpha = 0.1
+            npos = 0
+        for i in range(n):
+            for a in range(3):
+                v[i, a] += dt * F[i, a]
+                x[i, a] += dt * v[i, a]
+    for i in range(n):
+        for a in range(3):
+            x[i, a] -= box[a] * math.floor(x[i, a] / box[a])
+    return E / max(n, 1), nbuild

@@ -1,0 +1,385 @@
+"""Gel network: kernels (finite differences, Newton, virial), preparation, errors."""
+import math
+import re
+
+import numpy as np
+import pytest
+
+from asefilm import ParameterError
+from asefilm.agents import ARRAY_SPECS, GEL
+from asefilm.gel import (Cylinder, GelParameters, biaxial_compression, bond_stiffness_for,
+                         prepare_gel)
+from asefilm.kernels.gel import angle_forces, angle_values, bond_forces, term_bounds
+
+RNG_SEED = 20240617
+
+
+# ---------------------------------------------------------------- references
+def bond_energy_ref(x, bonds, rest, k):
+    d = np.linalg.norm(x[bonds[:, 0]] - x[bonds[:, 1]], axis=1)
+    return float(np.sum(0.5 * k * (d - rest) ** 2))
+
+
+def angle_energy_ref(x, angles, rest, k):
+    a = x[angles[:, 0]] - x[angles[:, 1]]
+    b = x[angles[:, 2]] - x[angles[:, 1]]
+    c = np.sum(a * b, 1) / np.linalg.norm(a, axis=1) / np.linalg.norm(b, axis=1)
+    z = np.arccos(np.clip(c, -1, 1))
+    return float(np.sum(0.5 * k * (z - rest) ** 2))
+
+
+def run_bonds(x, bonds, rest, k, nch=1, virial=False):
+    return bond_forces.serial(x, bonds, rest, k, term_bounds(len(bonds), nch), virial)
+
+
+def run_angles(x, angles, rest, k, nch=1, virial=False):
+    return angle_forces.serial(x, angles, rest, k, term_bounds(len(angles), nch), virial)
+
+
+def energy_fn(kind, topo, rest, k):
+    run = run_bonds if kind == "bonds" else run_angles
+    return lambda x: run(x, topo, rest, k)[0].sum()
+
+
+def central_difference(fun, x, h):
+    g = np.zeros_like(x)
+    for i in range(x.shape[0]):
+        for a in range(3):
+            xp = x.copy()
+            xm = x.copy()
+            xp[i, a] += h
+            xm[i, a] -= h
+            g[i, a] = (fun(xp) - fun(xm)) / (2 * h)
+    return g
+
+
+def random_bonds(rng, n=12, nb=30):
+    x = rng.uniform(-1.5, 1.5, size=(n, 3))
+    bonds = np.array([rng.choice(n, 2, replace=False) for _ in range(nb)], np.int64)
+    rest = rng.uniform(0.5, 1.5, nb)
+    k = rng.uniform(0.5, 2.0, nb)
+    return x, bonds, rest, k
+
+
+def random_angles(rng, n=12, na=30):
+    x = rng.uniform(-1.5, 1.5, size=(n, 3))
+    angles = np.array([rng.choice(n, 3, replace=False) for _ in range(na)], np.int64)
+    rest = rng.uniform(0.3, 3.0, na)
+    k = rng.uniform(0.5, 2.0, na)
+    return x, angles, rest, k
+
+
+def near_collinear(rng, dev, n_each=4):
+    """Triplets with angles within ``dev`` (rad) of pi and of 0."""
+    xs, angs = [], []
+    for m in range(2 * n_each):
+        j = rng.normal(size=3)
+        u = rng.normal(size=3)
+        u /= np.linalg.norm(u)
+        p = np.cross(u, rng.normal(size=3))
+        p /= np.linalg.norm(p)
+        la, lb = rng.uniform(0.7, 1.3, 2)
+        target = math.pi - dev if m < n_each else dev
+        w = math.cos(target) * u + math.sin(target) * p
+        xs += [j + la * u, j, j + lb * w]
+        angs.append([3 * m, 3 * m + 1, 3 * m + 2])
+    angles = np.array(angs, np.int64)
+    rest = rng.uniform(0.5, 2.5, len(angles))
+    return np.array(xs), angles, rest, rng.uniform(0.5, 2.0, len(angles))
+
+
+# ------------------------------------------------------------------ kernels
+@pytest.mark.parametrize("kind", ["bonds", "angles"])
+def test_forces_are_central_differences_of_the_energy(kind):
+    rng = np.random.default_rng(RNG_SEED)
+    x, topo, rest, k = (random_bonds if kind == "bonds" else random_angles)(rng)
+    run = run_bonds if kind == "bonds" else run_angles
+    E, F, _ = run(x, topo, rest, k)
+    ref = bond_energy_ref if kind == "bonds" else angle_energy_ref
+    # the energy against a readable numpy reference: float64 round-off
+    assert E.sum() == pytest.approx(ref(x, topo, rest, k), rel=1e-12)
+    # h = 1e-5 um: truncation h^2 E''' ~ 1e-10, round-off eps E/h ~ 1e-11
+    g = central_difference(energy_fn(kind, topo, rest, k), x, 1e-5)
+    np.testing.assert_allclose(F, -g, atol=1e-8 * np.abs(F).max())
+
+
+@pytest.mark.parametrize("dev", [1e-3, 1e-6])
+def test_angle_forces_near_collinear(dev):
+    rng = np.random.default_rng(RNG_SEED + 1)
+    x, angles, rest, k = near_collinear(rng, dev)
+    E, F, W = run_angles(x, angles, rest, k, virial=True)
+    assert np.all(np.isfinite(F)) and np.all(np.isfinite(W))
+    # the angles are exact: atan2 keeps full relative precision near 0 and pi
+    z = angle_values(x, angles)
+    np.testing.assert_allclose(np.minimum(z, math.pi - z), dev, rtol=1e-6)
+    # zeta is smooth within the perpendicular distance |a| dev of the axis;
+    # h = 1e-3 that distance bounds the truncation error by ~1e-6 relative
+    h = 1e-3 * 0.7 * dev
+    g = central_difference(energy_fn("angles", angles, rest, k), x, h)
+    # round-off of the energy difference: eps * E / h
+    tol = 1e-5 * np.abs(F).max() + 4 * 2.2e-16 * E.sum() / h
+    np.testing.assert_allclose(F, -g, atol=tol)
+
+
+def test_exactly_collinear_angles_give_finite_balanced_forces():
+    x = np.array([[1.0, 0, 0], [0, 0, 0], [-2.0, 0, 0], [0, 1.0, 1.0], [0, 0, 0.0], [0, 2, 2.0]])
+    x[3:] += 5.0
+    angles = np.array([[0, 1, 2], [3, 4, 5]], np.int64)  # zeta = pi and zeta = 0
+    rest = np.array([2.0, 1.0])
+    k = np.array([1.0, 1.5])
+    E, F, _ = run_angles(x, angles, rest, k)
+    assert np.all(np.isfinite(F))
+    # one-sided derivative: |f_i| = k |zeta - rest| / |a|
+    assert np.linalg.norm(F[0]) == pytest.approx(1.0 * (math.pi - 2.0) / 1.0, rel=1e-12)
+    assert np.linalg.norm(F[3]) == pytest.approx(1.5 * 1.0 / math.sqrt(2.0), rel=1e-12)
+    np.testing.assert_allclose(F.sum(axis=0), 0.0, atol=1e-14)
+    np.testing.assert_allclose(np.cross(x, F).sum(axis=0), 0.0, atol=1e-13)
+
+
+@pytest.mark.parametrize("kind", ["bonds", "angles"])
+def test_newton_third_law_and_virial(kind):
+    rng = np.random.default_rng(RNG_SEED + 2)
+    x, topo, rest, k = (random_bonds if kind == "bonds" else random_angles)(rng, 30, 80)
+    x += 7.0  # away from the origin: torques and virials must not depend on it
+    run = run_bonds if kind == "bonds" else run_angles
+    E, F, W = run(x, topo, rest, k, virial=True)
+    scale = np.abs(F).max()
+    np.testing.assert_allclose(F.sum(axis=0), 0.0, atol=1e-13 * scale * len(x))
+    np.testing.assert_allclose(np.cross(x, F).sum(axis=0), 0.0, atol=1e-12 * scale * len(x))
+    # the per-agent shares sum to the exact virial -sum x (x) f
+    np.testing.assert_allclose(W.sum(axis=0), -np.einsum("ia,ib->ab", x, F),
+                               atol=1e-12 * scale * len(x) * 10)
+    # and that is the strain derivative of the energy: dE/d eps = sym(sum W)
+    fun = energy_fn(kind, topo, rest, k)
+    h = 1e-6
+    dE = np.zeros((3, 3))
+    for a in range(3):
+        for b in range(3):
+            e = np.zeros((3, 3))
+            e[a, b] = h
+            dE[a, b] = (fun(x @ (np.eye(3) + e).T) - fun(x @ (np.eye(3) - e).T)) / (2 * h)
+    Wt = W.sum(axis=0)
+    np.testing.assert_allclose(0.5 * (dE + dE.T), 0.5 * (Wt + Wt.T), atol=1e-6 * np.abs(Wt).max())
+    # the energy shares sum to the energy
+    assert E.sum() == pytest.approx((bond_energy_ref if kind == "bonds" else
+                                     angle_energy_ref)(x, topo, rest, k), rel=1e-12)
+
+
+@pytest.mark.parametrize("kind", ["bonds", "angles"])
+def test_thread_chunks_give_the_same_sums(kind):
+    rng = np.random.default_rng(RNG_SEED + 3)
+    x, topo, rest, k = (random_bonds if kind == "bonds" else random_angles)(rng, 40, 200)
+    run = run_bonds if kind == "bonds" else run_angles
+    one = run(x, topo, rest, k, 1, True)
+    four = run(x, topo, rest, k, 4, True)
+    for p, q in zip(one, four):
+        np.testing.assert_allclose(p, q, rtol=1e-12, atol=1e-14)
+
+
+# -------------------------------------------------------------- preparation
+@pytest.fixture(scope="module")
+def block():
+    return prepare_gel(GelParameters(), (11.5, 11.5, 11.5), seed=3, vacate_radius=2.5)
+
+
+def structure_factor_max(x, L, qmin=2.0, qmax=12.0):
+    """max over the box's reciprocal grid of |sum exp(i q.x)|^2 / N, qmin < |q| < qmax."""
+    nmax = int(qmax * L / (2 * math.pi)) + 1
+    n = np.arange(-nmax, nmax + 1)
+    q = 2 * math.pi / L * np.stack(np.meshgrid(n, n, n, indexing="ij"), -1).reshape(-1, 3)
+    qn = np.linalg.norm(q, axis=1)
+    q = q[(qn > qmin) & (qn < qmax) & ((q[:, 0] > 0) | ((q[:, 0] == 0) & (q[:, 1] > 0)) |
+                                        ((q[:, 0] == 0) & (q[:, 1] == 0) & (q[:, 2] > 0)))]
+    best = 0.0
+    for chunk in np.array_split(q, max(1, len(q) // 500)):
+        ph = x @ chunk.T
+        s = (np.cos(ph).sum(0) ** 2 + np.sin(ph).sum(0) ** 2) / len(x)
+        best = max(best, float(s.max()))
+    return best
+
+
+def test_preparation_is_stress_free(block):
+    r = block.compute(want_virial=True)
+    assert r["energy"] == 0.0
+    assert np.abs(r["forces"]).max() == 0.0
+    assert np.abs(r["virials"]).max() == 0.0
+    # the network is connected in the bulk: about 12 bonds per particle
+    z = 2 * len(block.bonds) / block.n_particles
+    assert 10.0 < z < 14.0
+    assert len(block.angles) > 0
+    assert np.all(block.rest_lengths < block.params.bond_cutoff)
+    assert block.rest_lengths.min() > 0.7 * block.params.packing_diameter
+
+
+def test_preparation_is_deterministic_for_a_seed(block):
+    again = prepare_gel(GelParameters(), (11.5, 11.5, 11.5), seed=3, vacate_radius=2.5)
+    other = prepare_gel(GelParameters(), (11.5, 11.5, 11.5), seed=4, vacate_radius=2.5)
+    assert np.array_equal(block.positions, again.positions)
+    assert np.array_equal(block.bonds, again.bonds)
+    assert np.array_equal(block.angles, again.angles)
+    assert np.array_equal(block.rest_angles, again.rest_angles)
+    assert other.positions.shape != block.positions.shape or \
+        not np.allclose(other.positions, block.positions)
+
+
+def test_preparation_is_amorphous_and_uniform():
+    L = 11.5
+    p = GelParameters()
+    net = prepare_gel(p, (L, L, L), seed=5, vacate_radius=0.0)
+    # control: the paper's bcc lattice (a = 1.15) in the same box has Bragg peaks of height N
+    g = np.arange(10) * p.spacing - L / 2
+    base = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    bcc = np.concatenate([base, base + p.spacing / 2])
+    assert structure_factor_max(bcc, L) > 0.9 * len(bcc)
+    # the prepared network: no peak above 2 % of N (exponential statistics over
+    # ~1e4 wave vectors give max S ~ S(q) ln(1e4) ~ 20, 0.7 % of N)
+    s = structure_factor_max(net.positions, L)
+    assert s < 0.02 * net.n_particles, s
+    # density: the particle count matches 2/spacing^3 and is uniform over octants
+    assert net.n_particles == pytest.approx(p.number_density * L**3, rel=1e-3)
+    counts = np.bincount(((net.positions > 0) * [1, 2, 4]).sum(1), minlength=8)
+    assert counts.std() / counts.mean() < 0.03  # Poisson would give 0.05
+
+
+def test_vacated_regions_and_anchors():
+    p = GelParameters()
+    e = (12.0, 13.0, 10.0)
+    c = (1.0, -0.5, 0.5)
+    net = prepare_gel(p, e, seed=1, vacate_center=c, vacate_radius=3.0, anchor_width=1.5)
+    d = np.linalg.norm(net.positions - c, axis=1)
+    assert d.min() >= 3.0
+    assert d.min() < 3.0 + p.spacing  # the hole is only as large as asked
+    x = net.positions
+    near = (np.abs(x[:, 0]) > 6.0 - 1.5) | (np.abs(x[:, 1]) > 6.5 - 1.5)
+    assert np.array_equal(net.anchored, near)
+    assert 0 < net.anchored.sum() < net.n_particles
+    # hemisphere on a substrate: empty only above the centre's height
+    sub = prepare_gel(p, (12.0, 12.0, 10.0), seed=1, substrate=True, shape="hemisphere",
+                      vacate_center=(0.0, 0.0, 2.5), vacate_radius=3.0)
+    x = sub.positions
+    d = np.linalg.norm(x - (0.0, 0.0, 2.5), axis=1)
+    assert np.all((d >= 3.0) | (x[:, 2] < 2.5))
+    assert np.any((d < 3.0) & (x[:, 2] < 2.5))
+    assert x[:, 2].min() >= p.R_gel and x[:, 2].max() <= 10.0
+    assert np.all(np.abs(x[:, :2]) <= 6.0)
+
+
+def test_to_atoms_follows_the_agent_arrays(block):
+    atoms = block.to_atoms()
+    G = block.n_particles
+    assert len(atoms) == G
+    for name, (dtype, shape, _) in ARRAY_SPECS.items():
+        assert atoms.arrays[name].dtype == dtype, name
+        assert atoms.arrays[name].shape == (G,) + shape, name
+    assert np.all(atoms.arrays["species"] == GEL)
+    assert np.all(atoms.arrays["radius"] == block.params.R_gel)
+    assert np.all(atoms.arrays["cell_id"] == -1) and np.all(atoms.arrays["parent_id"] == -1)
+    assert np.all(atoms.arrays["director"] == 0) and np.all(atoms.arrays["length"] == 0)
+    assert np.array_equal(atoms.arrays["anchored"], block.anchored)
+    assert np.array_equal(atoms.positions, block.positions)
+    assert set(atoms.get_chemical_symbols()) == {"O"}
+
+
+def test_soften_a_cylinder(block):
+    cyl = Cylinder(center=(1.0, 0.0), radius=3.0)
+    soft = block.soften(12.5, cyl)
+    x = block.positions
+    mid = 0.5 * (x[block.bonds[:, 0]] + x[block.bonds[:, 1]])
+    inside = (mid[:, 0] - 1.0) ** 2 + mid[:, 1] ** 2 < 9.0
+    assert inside.any() and not inside.all()
+    np.testing.assert_array_equal(soft.k_bond[inside], block.k_bond[inside] / 12.5)
+    np.testing.assert_array_equal(soft.k_bond[~inside], block.k_bond[~inside])
+    v = x[block.angles[:, 1]]
+    ain = (v[:, 0] - 1.0) ** 2 + v[:, 1] ** 2 < 9.0
+    np.testing.assert_array_equal(soft.k_angle[ain], block.k_angle[ain] / 12.5)
+    np.testing.assert_array_equal(soft.k_angle[~ain], block.k_angle[~ain])
+    assert soft.compute()["energy"] == 0.0  # still stress-free
+    assert block.k_bond.min() == block.k_bond.max()  # the original is untouched
+
+
+def test_biaxial_compression_moves_only_anchors(block):
+    y = biaxial_compression(block, 0.2)
+    a = block.anchored
+    x = block.positions
+    np.testing.assert_allclose(y[a, :2], 0.8 * x[a, :2], rtol=1e-15)
+    np.testing.assert_array_equal(y[a, 2], x[a, 2])
+    np.testing.assert_array_equal(y[~a], x[~a])
+    # compressing the boundary loads the network
+    assert block.compute(y)["energy"] > 0
+
+
+def test_bond_stiffness_is_linear_in_the_modulus():
+    p = GelParameters()
+    k1 = bond_stiffness_for(100.0, p)
+    k2 = bond_stiffness_for(1e5, p)
+    assert k2 / k1 == pytest.approx(1000.0, rel=1e-12)
+    assert p.replace(E_gel=100.0).k_r == k1
+    assert p.k_zeta == pytest.approx(p.k_zeta_ratio * p.k_r * p.spacing**2, rel=1e-15)
+
+
+def test_parameters_round_trip():
+    p = GelParameters(E_gel=2e4, anchor_width=3.0)
+    assert GelParameters.from_dict(p.to_dict()) == p
+
+
+# ------------------------------------------------------------------- errors
+ERRORS = [
+    (lambda: GelParameters(E_gel=5.0), ParameterError,
+     "GelParameters.E_gel (target Young's modulus, Pa) = 5.0 is outside the allowed "
+     "range [10.0, 1000000.0]"),
+    (lambda: GelParameters(spacing=-1.0), ParameterError,
+     "GelParameters.spacing (particle spacing, um) = -1.0 is outside the allowed range (0.0, inf)"),
+    (lambda: GelParameters(rc_bond=1.1, rc_angle=1.2), ParameterError,
+     "GelParameters.rc_angle = 1.2 must not exceed GelParameters.rc_bond = 1.1 "
+     "(angle arms are bonds)"),
+    (lambda: GelParameters(eta_gel="a"), ParameterError,
+     "GelParameters.eta_gel must be a real number, got 'a' of type str"),
+    (lambda: GelParameters.from_dict({"E": 1.0}), ParameterError,
+     "unknown gel parameter name(s) ['E']; allowed: ['E_gel', 'R_gel', 'anchor_width', "
+     "'eta_gel', 'k_zeta_ratio', 'rc_angle', 'rc_bond', 'spacing', 'vacate_radius']"),
+    (lambda: bond_stiffness_for(2e6), ParameterError,
+     "E_target (Young's modulus, Pa) = 2000000.0 is outside the allowed range "
+     "[10.0, 1000000.0]"),
+    (lambda: bond_stiffness_for(1e3, GelParameters(rc_bond=1.3)), ParameterError,
+     "the stored modulus calibration holds for rc_bond=1.2, rc_angle=1.0, "
+     "k_zeta_ratio=0.01; got rc_bond=1.3, rc_angle=1.0, k_zeta_ratio=0.01: measure it "
+     "with asefilm.calibration.measure_modulus_per_kr(params) and pass modulus_per_kr"),
+    (lambda: prepare_gel(GelParameters(), (3.0, 10.0, 10.0), seed=0), ValueError,
+     "extent = (3.0, 10.0, 10.0) um: every side must be at least 4 spacing = 4.6 um"),
+    (lambda: prepare_gel(GelParameters(), (10.0, 10.0), seed=0), ValueError,
+     "extent must be three finite lengths (Lx, Ly, Lz) in um, got (10.0, 10.0)"),
+    (lambda: prepare_gel(GelParameters(), (10.0, 10.0, 8.0), seed=0, vacate_radius=4.0),
+     ValueError,
+     "vacate_radius = 4.0 um must be in [0, 4) um (half the smallest side of the box "
+     "(10.0, 10.0, 8.0))"),
+    (lambda: prepare_gel(GelParameters(), (10.0, 10.0, 10.0), seed=0, shape="cube"),
+     ValueError, "shape must be 'sphere' or 'hemisphere', got 'cube'"),
+    (lambda: prepare_gel(GelParameters(), (10.0, 10.0, 10.0), seed=0,
+                         vacate_center=(0, 0, 6.0)), ValueError,
+     "vacate_center = (0, 0, 6.0) um must be a point inside the box [-5.0, -5.0, -5.0] .. "
+     "[5.0, 5.0, 5.0]"),
+    (lambda: prepare_gel(GelParameters(), (10.0, 10.0, 10.0), seed=0, anchor_width=5.0),
+     ValueError, "anchor_width = 5.0 um must be in [0, 5) um (half the smaller lateral side)"),
+    (lambda: prepare_gel(GelParameters(), (10.0, 10.0, 10.0), seed=1.5), TypeError,
+     "seed must be an int, got 1.5"),
+    (lambda: prepare_gel(GelParameters(), (10.0, 10.0, 10.0), seed=0, k_r=-1.0), ValueError,
+     "k_r (bond stiffness, pN/um) must be finite and > 0, got -1.0"),
+]
+
+
+@pytest.mark.parametrize("call, exc, message", ERRORS)
+def test_errors_name_argument_value_and_range(call, exc, message):
+    with pytest.raises(exc, match="^" + re.escape(message) + "$"):
+        call()
+
+
+def test_network_argument_errors(block):
+    with pytest.raises(ValueError, match="^" + re.escape(
+            "factor (softening factor) must be finite and >= 1, got 0.5") + "$"):
+        block.soften(0.5, Cylinder())
+    with pytest.raises(ValueError, match="^" + re.escape(
+            "strain = 1.5 must be in (-1, 1) (compression positive)") + "$"):
+        biaxial_compression(block, 1.5)
+    with pytest.raises(ValueError, match="^" + re.escape(
+            f"positions must have shape ({block.n_particles}, 3), got (2, 3)") + "$"):
+        block.compute(np.zeros((2, 3)))
