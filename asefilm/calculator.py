@@ -257,17 +257,12 @@ class BiofilmCalculator(Calculator):
         if "cell_gel" in terms and nc and len(xs):
             from .kernels.cellgel import cellgel_forces
             xl = self._cross_neighbors(x, u, h, r, xs, rs, structural)
-            er, es, fr, fs, tr, wr, ws, ncg = cellgel_forces(
+            er, es, fr, fs, tr, wr, ws, ncg, kr, ks = cellgel_forces(
                 max(nc, len(xs)), x, u, h, r, xs, rs, p.E0, p.Ec, p.Rc, p.gamma_cg,
                 xl["offsets"], xl["nbr"], xl["bounds"], want_virial)
             self.stats["gel_contacts"] = int(ncg)
-            # stiffness bound: the Hertz stiffness at the end of the shell per
-            # listed rod-sphere pair (the core is guarded by the step's
-            # displacement limit)
-            Req = 2 * rs.max() * p.R / (rs.max() + p.R)
-            kc = 3.75 * p.E0 * np.sqrt(Req * p.shell)
-            add(cells, er, fr, tr, wr, kc * np.diff(xl["offsets"]))
-            add(gels, es, fs, None, ws, kc * np.bincount(xl["nbr"], minlength=len(xs)))
+            add(cells, er, fr, tr, wr, kr)
+            add(gels, es, fs, None, ws, ks)
         if G and "gel_bonds" in terms and len(self.gel.bonds):
             from .kernels.gel import bond_forces, term_bounds
             g = self.gel

@@ -46,8 +46,9 @@ class OverdampedDynamics(MolecularDynamics):
     in the paper; ``c = 1`` is the paper's model.  The gel's own relaxation
     (``eta_gel/k_r`` ~ 1e-7 s) is far faster than anything that matters
     here, so its drag gets its own factor ``c_gel`` (``gel_speedup``; "auto"
-    chooses the smallest ``c_gel >= c`` with which the gel does not limit the
-    step, which keeps the gel relaxation time below ``timestep``).
+    makes the gel's explicit stability limit equal to that of a newborn cell
+    in a contact of overlap 0.1 um, so that the gel does not limit the step of
+    a growing biofilm and relaxes within about one cell step).
 
     The explicit step is first order in ``dt`` and stable for
     ``dt lambda_max < 2``, ``lambda_max`` the largest eigenvalue of the
@@ -148,7 +149,10 @@ class OverdampedDynamics(MolecularDynamics):
         self.eta_gel = calc.gel.params.eta_gel if calc.gel is not None else 0.0
         if gel_speedup == "auto":
             kmax = float(calc._gel_k.max()) if calc.gel is not None and len(calc._gel_k) else 0.0
-            gel_speedup = max(c, 2.0 * kmax * timestep / (safety * self.eta_gel)) if kmax else c
+            # the gel's explicit limit equals that of a newborn cell in a
+            # contact of overlap 0.1 um: the gel does not limit the step
+            k_ref = 3.75 * p.E0 * math.sqrt(p.R * 0.1) * (1.0 + 3.0 / p.L0)
+            gel_speedup = max(c, kmax / k_ref * c * p.eta0 / self.eta_gel) if kmax else c
         gel_speedup = float(gel_speedup)
         if not (math.isfinite(gel_speedup) and gel_speedup >= 1.0):
             raise ValueError(f"gel_speedup must be 'auto' or a finite number >= 1, got "

@@ -1,13 +1,85 @@
-"""Scenes: functions that return a ready ``ase.Atoms`` with its calculator."""
+"""Scenes: functions that return a ready ``ase.Atoms`` with its calculator.
+
+A scene says which agents and which interaction terms exist; only those terms
+are evaluated (``atoms.calc.terms``).  Scenes of the paper:
+
+========================  =================================================
+:func:`free_growth`       one founder in a viscous medium (cell-cell only)
+:func:`on_substrate`      founder on glass: monolayer to 3D (+ substrate)
+:func:`embedded`          G-I: founder inside gel (+ cell-gel, gel network)
+:func:`sandwiched`        G-II: founder between glass and gel (all terms)
+========================  =================================================
+
+Numerical experiments: ``knockout=`` ("substrate", "gel", "both") of
+:func:`sandwiched` / :func:`embedded` (adhesion energies set to zero),
+``soft_cylinder=`` of :func:`sandwiched` (a vertical cylinder of softer gel
+through the founder, paper Fig. 6E), and :class:`LateralCompression`, a step
+callback that compresses the gel's lateral boundary biaxially at a chosen
+time (paper Fig. 5C).
+
+The gel region
+--------------
+The paper's boxes (200 x 200 x 120 and 200^3 um^3) hold millions of gel
+spheres.  Around a pressurised cavity of radius ``a`` in a gel whose outer
+boundary at distance ``b`` is held fixed, the cavity's compliance is that of
+an infinite gel times ``1/(1 + 2 (1 - 2 nu)/(1 + nu) (a/b)^3)`` (thick-shell
+Lame solution), i.e. an error of about ``0.6 (a/b)^3`` at ``nu = 0.25``:
+3 % for a biofilm of radius 6 um (a few hundred cells) in the default
+``gel_extent`` of 36 um (``b = 18`` um), 0.5 % at ``b = 33`` um.  Each scene
+takes ``gel_extent`` (um, the side of a cube, or ``(Lx, Ly, Lz)``); choose
+``b >= 3 a`` at the largest biofilm radius ``a`` of the run for an error
+below 2.5 %.
+"""
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
 from .agents import make_cells
 from .calculator import BiofilmCalculator
+from .kernels.geometry import segment_distance2
 from .parameters import Parameters
 
-__all__ = ["free_growth"]
+__all__ = ["free_growth", "on_substrate", "embedded", "sandwiched", "LateralCompression",
+           "DEFAULT_GEL_EXTENT", "KNOCKOUTS"]
+
+#: side (um) of the default gel box
+DEFAULT_GEL_EXTENT = 36.0
+#: adhesion knock-outs: which adhesion energies are set to zero
+KNOCKOUTS = {None: (), "substrate": ("Sigma0",), "gel": ("gamma_cg",),
+             "both": ("Sigma0", "gamma_cg")}
+
+
+def _params(params):
+    params = Parameters() if params is None else params
+    if not isinstance(params, Parameters):
+        raise TypeError(f"params must be asefilm.Parameters, got {type(params).__name__}")
+    return params
+
+
+def _seed(seed):
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+        raise TypeError(f"seed must be an int, got {seed!r}")
+    return int(seed)
+
+
+def _knockout(params, knockout, allowed):
+    if knockout not in KNOCKOUTS or not set(KNOCKOUTS[knockout]) <= set(allowed):
+        ok = [k for k in KNOCKOUTS if set(KNOCKOUTS[k]) <= set(allowed)]
+        raise ValueError(f"knockout must be one of {ok}, got {knockout!r}")
+    return params.replace(**{name: 0.0 for name in KNOCKOUTS[knockout]})
+
+
+def _founder(params, seed, center, director):
+    return make_cells(np.asarray([center], float), [director], [params.L0], params, seed=seed)
+
+
+def _finish(atoms, calc, scene, seed):
+    atoms.calc = calc
+    atoms.info["scene"] = scene
+    atoms.info["seed"] = int(seed)
+    return atoms
 
 
 def free_growth(params: Parameters | None = None, *, seed=0, skin=0.4,
@@ -32,9 +104,191 @@ def free_growth(params: Parameters | None = None, *, seed=0, skin=0.4,
         With a :class:`BiofilmCalculator` attached and
         ``atoms.info['scene'] = 'free_growth'``.
     """
-    params = Parameters() if params is None else params
-    atoms = make_cells(np.zeros((1, 3)), [director], [params.L0], params, seed=seed)
-    atoms.calc = BiofilmCalculator(params, skin=skin, terms=("cell_cell",))
-    atoms.info["scene"] = "free_growth"
-    atoms.info["seed"] = int(seed)
-    return atoms
+    params = _params(params)
+    seed = _seed(seed)
+    atoms = _founder(params, seed, (0.0, 0.0, 0.0), director)
+    return _finish(atoms, BiofilmCalculator(params, skin=skin, terms=("cell_cell",)),
+                   "free_growth", seed)
+
+
+def on_substrate(params: Parameters | None = None, *, seed=0, gel_extent=None, skin=0.4,
+                 knockout=None):
+    """One founder lying flat on the glass substrate z = 0 (no gel).
+
+    Terms: ``cell_cell``, ``cell_substrate`` (contact, adhesion, and the
+    substrate friction of the dynamics).  The founder touches the
+    substrate (centre at ``z = R``).  ``gel_extent`` must be None (the scene
+    has no gel; the argument exists so that all scenes share a signature);
+    ``knockout="substrate"`` sets ``Sigma0 = 0``.
+    """
+    params = _params(params)
+    seed = _seed(seed)
+    if gel_extent is not None:
+        raise ValueError(f"on_substrate has no gel; gel_extent must be None, got {gel_extent!r}")
+    params = _knockout(params, knockout, ("Sigma0",))
+    atoms = _founder(params, seed, (0.0, 0.0, params.R), (1.0, 0.0, 0.0))
+    calc = BiofilmCalculator(params, skin=skin, terms=("cell_cell", "cell_substrate"))
+    return _finish(atoms, calc, "on_substrate", seed)
+
+
+def _extent3(gel_extent, name="gel_extent"):
+    if gel_extent is None:
+        gel_extent = DEFAULT_GEL_EXTENT
+    e = np.atleast_1d(np.asarray(gel_extent, float))
+    if e.shape == (1,):
+        e = np.repeat(e, 3)
+    if e.shape != (3,) or not np.all(np.isfinite(e)) or np.any(e <= 0):
+        raise ValueError(f"{name} must be a positive side in um or three sides (Lx, Ly, Lz), "
+                         f"got {gel_extent!r}")
+    return tuple(float(v) for v in e)
+
+
+def _gel_scene(params, gel_params, seed, gel_extent, substrate, soft_cylinder, skin,
+               knockout, E_gel):
+    from .gel import Cylinder, GelParameters, prepare_gel
+    params = _params(params)
+    seed = _seed(seed)
+    gp = GelParameters() if gel_params is None else gel_params
+    if not isinstance(gp, GelParameters):
+        raise TypeError(f"gel_params must be asefilm.gel.GelParameters, got {type(gp).__name__}")
+    if E_gel is not None:
+        gp = gp.replace(E_gel=float(E_gel))
+    params = _knockout(params, knockout, ("Sigma0", "gamma_cg") if substrate else ("gamma_cg",))
+    ext = _extent3(gel_extent)
+    founder_z = params.R if substrate else 0.0
+    center = (0.0, 0.0, founder_z)
+    half_tip = 0.5 * params.L0 + params.R
+    vac = max(gp.vacate_radius, half_tip + gp.R_gel)
+    minside = min(ext[0], ext[1]) if substrate else min(ext)
+    if substrate and ext[2] <= vac + gp.R_gel + 2 * gp.spacing:
+        raise ValueError(f"gel_extent height {ext[2]} um leaves no gel above the founder "
+                         f"(needs more than {vac + gp.R_gel + 2 * gp.spacing:.3g} um)")
+    if minside / 2 <= vac + gp.anchor_width:
+        raise ValueError(f"gel_extent {ext} um is too small: the vacated region (radius "
+                         f"{vac:.3g} um) must lie inside the anchored boundary layer of width "
+                         f"{gp.anchor_width} um; allowed: smallest lateral side > "
+                         f"{2 * (vac + gp.anchor_width):.3g} um")
+    net = prepare_gel(gp, ext, seed=seed, vacate_center=(0.0, 0.0, 0.0), vacate_radius=vac,
+                      shape="hemisphere" if substrate else "sphere", substrate=substrate)
+    if soft_cylinder is not None:
+        factor = float(soft_cylinder[0] if np.ndim(soft_cylinder) else soft_cylinder)
+        radius = float(soft_cylinder[1]) if np.ndim(soft_cylinder) else 20.0
+        net = net.soften(factor, Cylinder(center=(0.0, 0.0), radius=radius))
+    cells = _founder(params, seed, center, (1.0, 0.0, 0.0))
+    # no anchored (or any) gel sphere may overlap the founder
+    x = net.positions
+    d = np.sqrt([segment_distance2(0.0, 0.0, founder_z, 1.0, 0.0, 0.0, 0.5 * params.L0,
+                                   *xi, 0.0, 0.0, 0.0, 0.0) for xi in x]) if len(x) else []
+    if len(x) and np.any((np.asarray(d) < params.R + gp.R_gel) & net.anchored):
+        raise ValueError("the founder cell overlaps anchored gel; enlarge gel_extent")
+    atoms = net.to_atoms() + cells
+    atoms.info["next_cell_id"] = cells.info["next_cell_id"]
+    atoms.info["time"] = 0.0
+    terms = ["cell_cell", "cell_gel", "gel_bonds", "gel_angles"]
+    if substrate:
+        terms += ["cell_substrate", "gel_substrate"]
+    calc = BiofilmCalculator(params, skin=skin, terms=terms, gel=net)
+    atoms.info["gel_extent"] = list(ext)
+    atoms.info["E_gel"] = gp.E_gel
+    if knockout is not None:
+        atoms.info["knockout"] = knockout
+    if soft_cylinder is not None:
+        atoms.info["soft_cylinder"] = [factor, radius]
+    return atoms, calc
+
+
+def embedded(params: Parameters | None = None, *, seed=0, gel_extent=None, gel_params=None,
+             E_gel=None, skin=0.4, knockout=None):
+    """G-I: one founder cell at the centre of a cube of gel.
+
+    Terms: ``cell_cell``, ``cell_gel``, ``gel_bonds``, ``gel_angles`` (no
+    substrate kernel at all).  A ball around the founder is vacated; gel
+    spheres near the lateral faces are anchored.
+
+    Parameters
+    ----------
+    params : Parameters, optional
+    seed : int
+        Seed of the gel preparation and of the founder's growth rate.
+    gel_extent : float or (3,) array_like, um
+        Side of the gel cube (default :data:`DEFAULT_GEL_EXTENT`; see the
+        module docstring for its error).
+    gel_params : asefilm.gel.GelParameters, optional
+    E_gel : float, Pa, optional
+        Shortcut for ``gel_params.replace(E_gel=...)``.
+    knockout : {None, "gel"}
+        ``"gel"`` sets the cell-gel adhesion ``gamma_cg`` to zero.
+
+    Returns
+    -------
+    ase.Atoms
+        Gel spheres first, then the founder, with its calculator
+        (``atoms.calc.gel`` is the network).
+    """
+    atoms, calc = _gel_scene(params, gel_params, seed, gel_extent, False, None, skin,
+                             knockout, E_gel)
+    return _finish(atoms, calc, "embedded", seed)
+
+
+def sandwiched(params: Parameters | None = None, *, seed=0, gel_extent=None, gel_params=None,
+               E_gel=None, skin=0.4, knockout=None, soft_cylinder=None):
+    """G-II: one founder lying on the glass substrate under gel.
+
+    Terms: all six (cell-cell, cell-gel, gel network, cell-substrate,
+    gel-substrate).  The gel fills ``0 <= z <= Lz`` above the substrate
+    with a hemisphere around the founder vacated.
+
+    Parameters
+    ----------
+    gel_extent : float or (3,) array_like, um
+        ``(Lx, Ly, Lz)`` of the gel box (a float: a cube).
+    knockout : {None, "substrate", "gel", "both"}
+        Adhesion knock-outs of paper Fig. 6B-D (``Sigma0`` and/or ``gamma_cg``
+        set to zero).
+    soft_cylinder : float or (factor, radius), optional
+        Make a vertical cylinder through the founder (radius 20 um by
+        default) ``factor`` times softer (paper: 10-25 in a 20 kPa gel).
+    Other arguments as :func:`embedded`.
+    """
+    atoms, calc = _gel_scene(params, gel_params, seed, gel_extent, True, soft_cylinder, skin,
+                             knockout, E_gel)
+    return _finish(atoms, calc, "sandwiched", seed)
+
+
+class LateralCompression:
+    """Step callback: compress the gel's lateral boundary biaxially.
+
+    From growth time ``time`` (s) on, the anchored gel spheres move linearly
+    over ``ramp`` (s) to ``x -> (1 - strain) x``, ``y -> (1 - strain) y``
+    about the founder's axis (paper: strain 0.2 after about 11 h), and stay
+    there.  Use as ``dyn.callbacks.append(LateralCompression(atoms, 0.2, 11 * 3600))``.
+    """
+
+    def __init__(self, atoms, strain=0.2, time=11 * 3600.0, ramp=60.0):
+        calc = atoms.calc
+        if not isinstance(calc, BiofilmCalculator) or calc.gel is None:
+            raise ValueError("LateralCompression needs a scene with gel (embedded or sandwiched)")
+        s = float(strain)
+        if not (math.isfinite(s) and 0.0 <= s < 1.0):
+            raise ValueError(f"strain must be in [0, 1), got {strain!r}")
+        if not (math.isfinite(float(time)) and time >= 0):
+            raise ValueError(f"time must be >= 0 s, got {time!r}")
+        if not (math.isfinite(float(ramp)) and ramp >= 0):
+            raise ValueError(f"ramp must be >= 0 s, got {ramp!r}")
+        self.strain = s
+        self.time = float(time)
+        self.ramp = float(ramp)
+        G = calc.gel.n_particles
+        self.index = np.flatnonzero(calc.gel.anchored)
+        self.x0 = atoms.positions[:G][self.index].copy()
+
+    def __call__(self, dyn, t, dt):
+        t1 = t + dt
+        if t1 <= self.time:
+            return
+        f = 1.0 if self.ramp == 0 else min(1.0, (t1 - self.time) / self.ramp)
+        x = dyn.atoms.positions.copy()
+        target = self.x0.copy()
+        target[:, :2] *= (1.0 - self.strain * f)
+        x[self.index] = target
+        dyn.atoms.positions = x

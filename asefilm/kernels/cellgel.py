@@ -31,7 +31,7 @@ import numpy as np
 
 from .._numba import JIT, dual, njit, prange
 from .geometry import fallback_normal
-from .hertz import hertz_shell_core
+from .hertz import hertz_shell_core, hertz_stiffness
 from .neighbors import _bins
 
 __all__ = ["build_cross_list", "cellgel_forces", "cellgel_pair", "cell_gel"]
@@ -215,7 +215,9 @@ def cellgel_forces(xr, ur, hr, rr, xs, rs, E0, Ec, Rc, gamma, offsets, nbr, boun
     energy_rods (Nr,), energy_spheres (Ns,) pN um (half of each contact each),
     forces_rods (Nr, 3), forces_spheres (Ns, 3) pN, torques_rods (Nr, 3) pN um,
     virial_rods (Nr, 3, 3), virial_spheres (Ns, 3, 3) pN um (shape (0, 3, 3)
-    unless ``want_virial``), ncontacts (int).
+    unless ``want_virial``), ncontacts (int), stiffness_rods (Nr,),
+    stiffness_spheres (Ns,) pN/um (sum over contacts of the repulsive
+    ``dF/d delta + |F|/d``, the integrator's stability bound).
     """
     nr = xr.shape[0]
     ns = xs.shape[0]
@@ -227,6 +229,8 @@ def cellgel_forces(xr, ur, hr, rr, xs, rs, E0, Ec, Rc, gamma, offsets, nbr, boun
     Tr = np.zeros((nr, 3))
     Wr = np.zeros((nvr, 3, 3))
     Eb = np.zeros((nch, ns))
+    Kr = np.zeros(nr)
+    Kb = np.zeros((nch, ns))
     Fb = np.zeros((nch, ns, 3))
     Wb = np.zeros((nch, nvs, 3, 3))
     ncont = np.zeros(nch, np.int64)
@@ -240,6 +244,12 @@ def cellgel_forces(xr, ur, hr, rr, xs, rs, E0, Ec, Rc, gamma, offsets, nbr, boun
                 if not t:
                     continue
                 ncont[c] += 1
+                Req = 2.0 * rs[j] * rr[i] / (rr[i] + rs[j])
+                sq = math.sqrt(Req)
+                kc = hertz_stiffness(delta, E0 * sq, Ec * sq, rr[i] - Rc) + \
+                    abs(f) / max(rr[i] + rs[j] - delta, 1e-3)
+                Kr[i] += kc
+                Kb[c, j] += kc
                 fx = f * ex
                 fy = f * ey
                 fz = f * ez
@@ -269,18 +279,20 @@ def cellgel_forces(xr, ur, hr, rr, xs, rs, E0, Ec, Rc, gamma, offsets, nbr, boun
                             Wr[i, a, b] += bi[a] * ff[b]
                             Wb[c, j, a, b] -= bj[a] * ff[b]
     Es = np.zeros(ns)
+    Ks = np.zeros(ns)
     Fs = np.zeros((ns, 3))
     Ws = np.zeros((nvs, 3, 3))
     for j in prange(ns):
         for c in range(nch):
             Es[j] += Eb[c, j]
+            Ks[j] += Kb[c, j]
             for a in range(3):
                 Fs[j, a] += Fb[c, j, a]
             if want_virial:
                 for a in range(3):
                     for b in range(3):
                         Ws[j, a, b] += Wb[c, j, a, b]
-    return Er, Es, Fr, Fs, Tr, Wr, Ws, ncont.sum()
+    return Er, Es, Fr, Fs, Tr, Wr, Ws, ncont.sum(), Kr, Ks
 
 
 # ---------------------------------------------------------------- wrapper
@@ -318,4 +330,4 @@ def cell_gel(rod_positions, directors, lengths, rod_radii, gel_positions, gel_ra
     offsets, nbr = build_cross_list(len(xr), xr, ur, hr, rr, xs, rs, 0.0)
     bounds = chunk_bounds(offsets, int(nchunks))
     return cellgel_forces(len(xr) + len(xs), xr, ur, hr, rr, xs, rs, E0, Ec, Rc, gamma_cg,
-                          offsets, nbr, bounds, bool(want_virial))
+                          offsets, nbr, bounds, bool(want_virial))[:8]
