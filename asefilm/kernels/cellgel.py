@@ -32,9 +32,72 @@ import numpy as np
 from .._numba import JIT, dual, njit, prange
 from .geometry import fallback_normal
 from .hertz import hertz_shell_core, hertz_stiffness
-from .neighbors import _bins
 
 __all__ = ["build_cross_list", "cellgel_forces", "cellgel_pair", "cell_gel"]
+
+
+# a private copy of the cell-list binning, so that this module does not
+# depend on the internals of the rod-rod neighbour list
+@njit(**JIT)
+def _bins(x, bsize, max_bins):
+    n = x.shape[0]
+    lo = np.empty(3)
+    hi = np.empty(3)
+    for d in range(3):
+        lo[d] = np.inf
+        hi[d] = -np.inf
+    for i in range(n):
+        for d in range(3):
+            v = x[i, d]
+            if v < lo[d]:
+                lo[d] = v
+            if v > hi[d]:
+                hi[d] = v
+    # grow the bin size until the grid is at most max_bins
+    while True:
+        nb = np.empty(3, np.int64)
+        tot = 1
+        for d in range(3):
+            nb[d] = max(1, int((hi[d] - lo[d]) / bsize) + 1)
+            tot *= nb[d]
+        if tot <= max_bins:
+            break
+        bsize *= 1.26
+    binof = np.empty(n, np.int64)
+    for i in range(n):
+        bx = min(int((x[i, 0] - lo[0]) / bsize), nb[0] - 1)
+        by = min(int((x[i, 1] - lo[1]) / bsize), nb[1] - 1)
+        bz = min(int((x[i, 2] - lo[2]) / bsize), nb[2] - 1)
+        binof[i] = (bx * nb[1] + by) * nb[2] + bz
+    nbt = nb[0] * nb[1] * nb[2]
+    start = np.zeros(nbt + 1, np.int64)
+    for i in range(n):
+        start[binof[i] + 1] += 1
+    for b in range(nbt):
+        start[b + 1] += start[b]
+    fill = start[:-1].copy()
+    order = np.empty(n, np.int64)
+    for i in range(n):
+        b = binof[i]
+        order[fill[b]] = i
+        fill[b] += 1
+    return nb, binof, start, order
+@njit(**JIT)
+def _scan(i, x, u, h, r, skin, maxh, maxr, nb, binof, start, order, out, pos):
+    """Count (out is None-like: pos < 0) or write the neighbours j > i of i."""
+    b = binof[i]
+    bz = b % nb[2]
+    by = (b // nb[2]) % nb[1]
+    bx = b // (nb[1] * nb[2])
+    cnt = 0
+    reach_c = h[i] + maxh + r[i] + maxr + skin
+    for ix in range(max(bx - 1, 0), min(bx + 2, nb[0])):
+        for iy in range(max(by - 1, 0), min(by + 2, nb[1])):
+            for iz in range(max(bz - 1, 0), min(bz + 2, nb[2])):
+                bb = (ix * nb[1] + iy) * nb[2] + iz
+                for q in range(start[bb], start[bb + 1]):
+                    j = order[q]
+                    if j <= i:
 
 
 @njit(**JIT)
