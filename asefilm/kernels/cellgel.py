@@ -82,22 +82,6 @@ def _bins(x, bsize, max_bins):
         order[fill[b]] = i
         fill[b] += 1
     return nb, binof, start, order
-@njit(**JIT)
-def _scan(i, x, u, h, r, skin, maxh, maxr, nb, binof, start, order, out, pos):
-    """Count (out is None-like: pos < 0) or write the neighbours j > i of i."""
-    b = binof[i]
-    bz = b % nb[2]
-    by = (b // nb[2]) % nb[1]
-    bx = b // (nb[1] * nb[2])
-    cnt = 0
-    reach_c = h[i] + maxh + r[i] + maxr + skin
-    for ix in range(max(bx - 1, 0), min(bx + 2, nb[0])):
-        for iy in range(max(by - 1, 0), min(by + 2, nb[1])):
-            for iz in range(max(bz - 1, 0), min(bz + 2, nb[2])):
-                bb = (ix * nb[1] + iy) * nb[2] + iz
-                for q in range(start[bb], start[bb + 1]):
-                    j = order[q]
-                    if j <= i:
 
 
 @njit(**JIT)
