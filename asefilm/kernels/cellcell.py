@@ -1,11 +1,32 @@
-"""Sum of cell-cell Hertz contacts, eq. (1)-(2), over a half neighbour list."""
+"""Sum of cell-cell Hertz contacts, eq. (1)-(2), over a half neighbour list.
+
+Each thread works on a range of agents (``bounds``) and accumulates into its
+own buffer, one interleaved record of eight numbers per agent (force,
+torque, energy, stiffness: one cache line, where four separate arrays cost
+four), and the buffers are summed into the results.  The Hertz law, its
+stiffness and the shared square roots are evaluated once per contact
+(:func:`_hertz_efk`, the same expressions as :mod:`.hertz`).
+"""
 import math
 
 import numpy as np
 
-from .._numba import dual, njit, prange
+from .._numba import JIT, dual, njit, prange
 from .geometry import fallback_normal, segment_closest
-from .hertz import hertz_shell_core, hertz_stiffness
+
+
+@njit(**JIT)
+def _hertz_efk(delta, A, B, delta_c, sqrt_dc):
+    """Energy (pN um), force (pN) and stiffness ``dF/d delta`` (pN/um) of the
+    shell/core law of :func:`.hertz.hertz_shell_core` at ``delta > 0``."""
+    if delta <= delta_c:
+        sq = math.sqrt(delta)
+        return A * delta * delta * sq, 2.5 * A * delta * sq, 3.75 * A * sq
+    x = delta - delta_c
+    sx = math.sqrt(x)
+    u = A * delta_c * delta_c * sqrt_dc + 2.5 * A * delta_c * sqrt_dc * x + B * x * x * sx
+    f = 2.5 * (A * delta_c * sqrt_dc + B * x * sx)
+    return u, f, 3.75 * B * sx
 
 
 @dual
@@ -40,94 +61,95 @@ def cellcell_forces(x, u, h, r, A, B, delta_c, offsets, nbr, bounds, want_virial
     n = x.shape[0]
     nch = bounds.shape[0] - 1
     nv = n if want_virial else 0
-    Fb = np.zeros((nch, n, 3))
-    Tb = np.zeros((nch, n, 3))
-    Eb = np.zeros((nch, n))
-    Kb = np.zeros((nch, n))
+    sqrt_dc = math.sqrt(delta_c)
+    # per chunk and agent: fx fy fz tx ty tz e k
+    acc = np.zeros((nch, n, 8))
     Wb = np.zeros((nch, nv, 3, 3))
     ncont = np.zeros(nch, np.int64)
     for c in prange(nch):
+        Ac = acc[c]
+        nc = 0
         for i in range(bounds[c], bounds[c + 1]):
+            xi0 = x[i, 0]
+            xi1 = x[i, 1]
+            xi2 = x[i, 2]
+            ui0 = u[i, 0]
+            ui1 = u[i, 1]
+            ui2 = u[i, 2]
+            hi = h[i]
+            ri = r[i]
             for k in range(offsets[i], offsets[i + 1]):
                 j = nbr[k]
-                s, t = segment_closest(x[i, 0], x[i, 1], x[i, 2], u[i, 0], u[i, 1], u[i, 2], h[i],
+                s, t = segment_closest(xi0, xi1, xi2, ui0, ui1, ui2, hi,
                                        x[j, 0], x[j, 1], x[j, 2], u[j, 0], u[j, 1], u[j, 2], h[j])
-                pix = x[i, 0] + s * u[i, 0]
-                piy = x[i, 1] + s * u[i, 1]
-                piz = x[i, 2] + s * u[i, 2]
-                pjx = x[j, 0] + t * u[j, 0]
-                pjy = x[j, 1] + t * u[j, 1]
-                pjz = x[j, 2] + t * u[j, 2]
-                dx = pix - pjx
-                dy = piy - pjy
-                dz = piz - pjz
+                aix = s * ui0
+                aiy = s * ui1
+                aiz = s * ui2
+                ajx = t * u[j, 0]
+                ajy = t * u[j, 1]
+                ajz = t * u[j, 2]
+                dx = (xi0 + aix) - (x[j, 0] + ajx)
+                dy = (xi1 + aiy) - (x[j, 1] + ajy)
+                dz = (xi2 + aiz) - (x[j, 2] + ajz)
                 dist = math.sqrt(dx * dx + dy * dy + dz * dz)
-                delta = r[i] + r[j] - dist
+                delta = ri + r[j] - dist
                 if delta <= 0.0:
                     continue
-                e, f = hertz_shell_core(delta, A, B, delta_c)
+                e, f, kn = _hertz_efk(delta, A, B, delta_c, sqrt_dc)
                 if dist > 1e-12:
                     ex = dx / dist
                     ey = dy / dist
                     ez = dz / dist
                 else:
-                    ex, ey, ez = fallback_normal(u[i, 0], u[i, 1], u[i, 2], u[j, 0], u[j, 1], u[j, 2])
+                    ex, ey, ez = fallback_normal(ui0, ui1, ui2, u[j, 0], u[j, 1], u[j, 2])
                 fx = f * ex
                 fy = f * ey
                 fz = f * ez
-                ncont[c] += 1
-                kc = hertz_stiffness(delta, A, B, delta_c) + f / max(dist, 1e-3)
-                Kb[c, i] += kc
-                Kb[c, j] += kc
-                Eb[c, i] += 0.5 * e
-                Eb[c, j] += 0.5 * e
-                Fb[c, i, 0] += fx
-                Fb[c, i, 1] += fy
-                Fb[c, i, 2] += fz
-                Fb[c, j, 0] -= fx
-                Fb[c, j, 1] -= fy
-                Fb[c, j, 2] -= fz
-                # arms from the centres to the closest points
-                aix = s * u[i, 0]
-                aiy = s * u[i, 1]
-                aiz = s * u[i, 2]
-                ajx = t * u[j, 0]
-                ajy = t * u[j, 1]
-                ajz = t * u[j, 2]
-                Tb[c, i, 0] += aiy * fz - aiz * fy
-                Tb[c, i, 1] += aiz * fx - aix * fz
-                Tb[c, i, 2] += aix * fy - aiy * fx
-                Tb[c, j, 0] -= ajy * fz - ajz * fy
-                Tb[c, j, 1] -= ajz * fx - ajx * fz
-                Tb[c, j, 2] -= ajx * fy - ajy * fx
+                nc += 1
+                kc = kn + f / max(dist, 1e-3)
+                Ac[i, 0] += fx
+                Ac[i, 1] += fy
+                Ac[i, 2] += fz
+                Ac[i, 3] += aiy * fz - aiz * fy
+                Ac[i, 4] += aiz * fx - aix * fz
+                Ac[i, 5] += aix * fy - aiy * fx
+                Ac[i, 6] += 0.5 * e
+                Ac[i, 7] += kc
+                Ac[j, 0] -= fx
+                Ac[j, 1] -= fy
+                Ac[j, 2] -= fz
+                Ac[j, 3] -= ajy * fz - ajz * fy
+                Ac[j, 4] -= ajz * fx - ajx * fz
+                Ac[j, 5] -= ajx * fy - ajy * fx
+                Ac[j, 6] += 0.5 * e
+                Ac[j, 7] += kc
                 if want_virial:
                     # contact point midway between the closest points
-                    bix = aix - 0.5 * dx
-                    biy = aiy - 0.5 * dy
-                    biz = aiz - 0.5 * dz
-                    bjx = ajx + 0.5 * dx
-                    bjy = ajy + 0.5 * dy
-                    bjz = ajz + 0.5 * dz
-                    bi = (bix, biy, biz)
-                    bj = (bjx, bjy, bjz)
+                    bi = (aix - 0.5 * dx, aiy - 0.5 * dy, aiz - 0.5 * dz)
+                    bj = (ajx + 0.5 * dx, ajy + 0.5 * dy, ajz + 0.5 * dz)
                     ff = (fx, fy, fz)
                     for a in range(3):
                         for b in range(3):
                             Wb[c, i, a, b] += bi[a] * ff[b]
                             Wb[c, j, a, b] -= bj[a] * ff[b]
-    E = np.zeros(n)
-    K = np.zeros(n)
-    F = np.zeros((n, 3))
-    T = np.zeros((n, 3))
+        ncont[c] = nc
+    E = np.empty(n)
+    K = np.empty(n)
+    F = np.empty((n, 3))
+    T = np.empty((n, 3))
     W = np.zeros((nv, 3, 3))
     for i in prange(n):
+        s = np.zeros(8)
         for c in range(nch):
-            E[i] += Eb[c, i]
-            K[i] += Kb[c, i]
-            for a in range(3):
-                F[i, a] += Fb[c, i, a]
-                T[i, a] += Tb[c, i, a]
-            if want_virial:
+            for a in range(8):
+                s[a] += acc[c, i, a]
+        for a in range(3):
+            F[i, a] = s[a]
+            T[i, a] = s[3 + a]
+        E[i] = s[6]
+        K[i] = s[7]
+        if want_virial:
+            for c in range(nch):
                 for a in range(3):
                     for b in range(3):
                         W[i, a, b] += Wb[c, i, a, b]

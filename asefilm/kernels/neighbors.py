@@ -5,6 +5,17 @@ centre segments is below ``r_i + r_j + skin``.  Because every point of a
 segment moves by at most the larger displacement of its two end points, the
 list stays complete until some end point has moved by more than ``skin/2``
 since the build (see :func:`max_endpoint_displacement`).
+
+The build (:func:`build_half_list`) works on a copy of the agents sorted by
+bin (so that the candidates of an agent are a few contiguous runs of memory),
+with bins of half the largest centre distance a listed pair can have and a
+5x5x5 stencil of bins (1.7 times fewer candidates than 3x3x3 bins of the full
+distance).  Candidates are screened by the overlap of the segments' bounding
+boxes grown by ``r + skin/2`` (necessary for a listed pair, six comparisons)
+before the exact segment distance.  One pass finds the pairs, each agent
+writing into its own slots (race-free in parallel); a serial pass turns them
+into the CSR list in the original atom order, each row sorted, so the list
+is canonical: the same for any binning, thread count or agent order.
 """
 import math
 
@@ -13,9 +24,20 @@ import numpy as np
 from .._numba import JIT, dual, njit, prange
 from .geometry import segment_distance2
 
+#: stencil half-width in bins; the bin is the largest listed centre distance / STENCIL
+STENCIL = 3
+#: pair slots per agent of the first pass (an agent with more makes the pass rerun once)
+SLOTS = 16
+#: growth of the bounding boxes (stored as float32) against round-off:
+#: 1e-4 um plus 1e-6 of the coordinate, far above float32's 6e-8 relative
+_BOX_ABS = 1e-4
+_BOX_REL = 1e-6
+
 
 @njit(**JIT)
-def _bins(x, bsize, max_bins):
+def _grid(x, bsize, max_bins):
+    """Bins of edge >= ``bsize`` (at most ``max_bins``): the grid shape, the
+    bin of each agent, CSR bin starts and the agents in bin order."""
     n = x.shape[0]
     lo = np.empty(3)
     hi = np.empty(3)
@@ -29,9 +51,8 @@ def _bins(x, bsize, max_bins):
                 lo[d] = v
             if v > hi[d]:
                 hi[d] = v
-    # grow the bin size until the grid is at most max_bins
+    nb = np.empty(3, np.int64)
     while True:
-        nb = np.empty(3, np.int64)
         tot = 1
         for d in range(3):
             nb[d] = max(1, int((hi[d] - lo[d]) / bsize) + 1)
@@ -61,36 +82,35 @@ def _bins(x, bsize, max_bins):
 
 
 @njit(**JIT)
-def _scan(i, x, u, h, r, skin, maxh, maxr, nb, binof, start, order, out, pos):
-    """Count (out is None-like: pos < 0) or write the neighbours j > i of i."""
-    b = binof[i]
-    bz = b % nb[2]
-    by = (b // nb[2]) % nb[1]
-    bx = b // (nb[1] * nb[2])
+def _scan_sorted(a, ys, us, hs, rs, box, skin, nb, sbin, start, slots, cap):
+    """Pairs (a, b), b > a, of sorted agent a; writes up to ``cap`` of them
+    into ``slots[a]`` and returns how many there are."""
+    bb = sbin[a]
+    bz = bb % nb[2]
+    by = (bb // nb[2]) % nb[1]
+    bx = bb // (nb[1] * nb[2])
+    z0 = max(bz - STENCIL, 0)
+    z1 = min(bz + STENCIL, nb[2] - 1)
+    lox, hix, loy, hiy, loz, hiz = box[a, 0], box[a, 1], box[a, 2], box[a, 3], box[a, 4], box[a, 5]
     cnt = 0
-    reach_c = h[i] + maxh + r[i] + maxr + skin
-    for ix in range(max(bx - 1, 0), min(bx + 2, nb[0])):
-        for iy in range(max(by - 1, 0), min(by + 2, nb[1])):
-            for iz in range(max(bz - 1, 0), min(bz + 2, nb[2])):
-                bb = (ix * nb[1] + iy) * nb[2] + iz
-                for q in range(start[bb], start[bb + 1]):
-                    j = order[q]
-                    if j <= i:
-                        continue
-                    dx = x[i, 0] - x[j, 0]
-                    dy = x[i, 1] - x[j, 1]
-                    dz = x[i, 2] - x[j, 2]
-                    cut = r[i] + r[j] + skin
-                    rc = h[i] + h[j] + cut
-                    d2 = dx * dx + dy * dy + dz * dz
-                    if d2 >= rc * rc or d2 >= reach_c * reach_c:
-                        continue
-                    s2 = segment_distance2(x[i, 0], x[i, 1], x[i, 2], u[i, 0], u[i, 1], u[i, 2], h[i],
-                                           x[j, 0], x[j, 1], x[j, 2], u[j, 0], u[j, 1], u[j, 2], h[j])
-                    if s2 < cut * cut:
-                        if pos >= 0:
-                            out[pos + cnt] = j
-                        cnt += 1
+    for ix in range(max(bx - STENCIL, 0), min(bx + STENCIL + 1, nb[0])):
+        for iy in range(max(by - STENCIL, 0), min(by + STENCIL + 1, nb[1])):
+            row = (ix * nb[1] + iy) * nb[2]
+            q0 = max(start[row + z0], a + 1)
+            q1 = start[row + z1 + 1]
+            for q in range(q0, q1):
+                # one branch for the six comparisons (bitwise &: no short circuit)
+                if not ((box[q, 0] <= hix) & (box[q, 1] >= lox) & (box[q, 2] <= hiy)
+                        & (box[q, 3] >= loy) & (box[q, 4] <= hiz) & (box[q, 5] >= loz)):
+                    continue
+                cut = rs[a] + rs[q] + skin
+                s2 = segment_distance2(ys[a, 0], ys[a, 1], ys[a, 2], us[a, 0], us[a, 1], us[a, 2],
+                                       hs[a], ys[q, 0], ys[q, 1], ys[q, 2], us[q, 0], us[q, 1],
+                                       us[q, 2], hs[q])
+                if s2 < cut * cut:
+                    if cnt < cap:
+                        slots[a, cnt] = q
+                    cnt += 1
     return cnt
 
 
@@ -114,7 +134,9 @@ def build_half_list(x, u, h, r, skin):
     -------
     offsets : (N+1,) int64
     neighbors : (M,) int64
-        Neighbours of i (all > i) are ``neighbors[offsets[i]:offsets[i+1]]``.
+        Neighbours of i (all > i, ascending) are
+        ``neighbors[offsets[i]:offsets[i+1]]``: every j whose centre
+        segment is closer to that of i than ``r_i + r_j + skin``.
     """
     n = x.shape[0]
     maxh = 0.0
@@ -122,18 +144,70 @@ def build_half_list(x, u, h, r, skin):
     for i in range(n):
         maxh = max(maxh, h[i])
         maxr = max(maxr, r[i])
-    bsize = 2.0 * maxh + 2.0 * maxr + skin
-    nb, binof, start, order = _bins(x, bsize, 4 * n + 64)
-    counts = np.zeros(n, np.int64)
-    dummy = np.empty(0, np.int64)
-    for i in prange(n):
-        counts[i] = _scan(i, x, u, h, r, skin, maxh, maxr, nb, binof, start, order, dummy, -1)
+    # a listed pair has centre distance < h_i + h_j + r_i + r_j + skin
+    reach = 2.0 * maxh + 2.0 * maxr + skin
+    nb, binof, start, order = _grid(x, reach / STENCIL, 4 * n + 64)
+    # the agents in bin order, with bounding boxes of segment + r + skin/2
+    ys = np.empty((n, 3))
+    us = np.empty((n, 3))
+    hs = np.empty(n)
+    rs = np.empty(n)
+    sbin = np.empty(n, np.int64)
+    box = np.empty((n, 6), np.float32)  # lo x, hi x, lo y, hi y, lo z, hi z
+    for a in prange(n):
+        i = order[a]
+        hs[a] = h[i]
+        rs[a] = r[i]
+        sbin[a] = binof[i]
+        for d in range(3):
+            ys[a, d] = x[i, d]
+            us[a, d] = u[i, d]
+            w = h[i] * abs(u[i, d]) + r[i] + 0.5 * skin
+            w += _BOX_ABS + _BOX_REL * (w + abs(x[i, d]))
+            box[a, 2 * d] = x[i, d] - w
+            box[a, 2 * d + 1] = x[i, d] + w
+    cap = SLOTS
+    counts = np.empty(n, np.int64)
+    while True:
+        slots = np.empty((n, cap), np.int32)
+        for a in prange(n):
+            counts[a] = _scan_sorted(a, ys, us, hs, rs, box, skin, nb, sbin, start, slots, cap)
+        most = 0
+        for a in range(n):
+            most = max(most, counts[a])
+        if most <= cap:
+            break
+        cap = most
+    # CSR in the original order: pair (i, j) goes to row min(i, j)
     offsets = np.zeros(n + 1, np.int64)
+    for a in range(n):
+        i = order[a]
+        for k in range(counts[a]):
+            j = order[slots[a, k]]
+            offsets[min(i, j) + 1] += 1
     for i in range(n):
-        offsets[i + 1] = offsets[i] + counts[i]
+        offsets[i + 1] += offsets[i]
     nbr = np.empty(offsets[n], np.int64)
+    fill = offsets[:-1].copy()
+    for a in range(n):
+        i = order[a]
+        for k in range(counts[a]):
+            j = order[slots[a, k]]
+            if i < j:
+                nbr[fill[i]] = j
+                fill[i] += 1
+            else:
+                nbr[fill[j]] = i
+                fill[j] += 1
+    # sort each row (insertion sort: rows are short)
     for i in prange(n):
-        _scan(i, x, u, h, r, skin, maxh, maxr, nb, binof, start, order, nbr, offsets[i])
+        for k in range(offsets[i] + 1, offsets[i + 1]):
+            v = nbr[k]
+            m = k - 1
+            while m >= offsets[i] and nbr[m] > v:
+                nbr[m + 1] = nbr[m]
+                m -= 1
+            nbr[m + 1] = v
     return offsets, nbr
 
 
