@@ -24,7 +24,7 @@ class OverdampedDynamics(MolecularDynamics):
 
     Equations of motion (paper eq. (13)-(16), inertia neglected)::
 
-        c [Z_amb + Z_sub,i] (u_i, omega_i) = (F_i + xi_F, (M_i + xi_M)_perp)   rod cells
+        [c Z_amb + Z_sub,i] (u_i, omega_i) = (F_i + xi_F, (M_i + xi_M)_perp)   rod cells
         c_gel eta_gel u_j = F_j                                                gel spheres
 
     with ``Z_amb = diag(eta0 I, eta0 L^3/12 I)`` (eq. 13-14), ``Z_sub`` the
@@ -41,9 +41,15 @@ class OverdampedDynamics(MolecularDynamics):
     mechanical update of every step.
 
     Time ``t`` is growth time (s): cells double in the paper's 45 min
-    whatever ``c``.  ``c = growth_speedup >= 1`` multiplies every cell drag,
-    i.e. growth is ``c`` times faster relative to mechanical relaxation than
-    in the paper; ``c = 1`` is the paper's model.  The gel's own relaxation
+    whatever ``c``.  ``c = growth_speedup >= 1`` multiplies the ambient drag
+    of the cells (eq. 13-14), i.e. their viscous relaxation is ``c`` times
+    slower relative to growth than in the paper; ``c = 1`` is the paper's
+    model.  Its cost is a viscous force ``c`` times the paper's: the
+    configuration lags the quasi-static one by ``c eta0 / (k T_growth)`` (about
+    1e-3 at ``c = 1000``), but stresses set by the ambient drag alone (free
+    growth) scale with ``c``.  The substrate friction of eq. (15)-(16) is a
+    physical dissipation that competes with elasticity and adhesion at the
+    growth rate and is never scaled.  The gel's own relaxation
     (``eta_gel/k_r`` ~ 1e-7 s) is far faster than anything that matters
     here, so its drag gets its own factor ``c_gel`` (``gel_speedup``; "auto"
     makes the gel's explicit stability limit equal to that of a newborn cell
@@ -206,7 +212,7 @@ class OverdampedDynamics(MolecularDynamics):
             touch = np.flatnonzero(np.abs(Z).reshape(len(cells), -1).max(axis=1) > 0)
             if touch.size:
                 idx = cells[touch]
-                A = c * Z[touch]
+                A = Z[touch].copy()  # substrate friction is physical: never scaled by c
                 zr = p.eta0 * np.maximum(L[idx], 1e-6) ** 3 / 12.0
                 A[:, 0, 0] += c * p.eta0
                 A[:, 1, 1] += c * p.eta0
@@ -382,7 +388,7 @@ class OverdampedDynamics(MolecularDynamics):
         The translational ambient drag is uniform along a rod and adds
         nothing (as does the Stokes drag of a sphere); the rotational drag
         adds ``-c zeta_r n (x) (omega x n)`` and substrate friction
-        ``int (s n) (x) f(s) ds``, both at the noise-free velocities of the
+        ``int (s n) (x) f(s) ds`` (unscaled), both at the noise-free velocities of the
         current state.  Without substrate, ``c zeta_r omega = M_perp`` and the
         viscous part cancels the antisymmetric (torque) part of the
         interaction virial, so the total is symmetric."""
@@ -400,7 +406,7 @@ class OverdampedDynamics(MolecularDynamics):
         if "cell_substrate" in calc.terms and len(cells):
             from .kernels.substrate import substrate_friction_virial
             x = np.ascontiguousarray(atoms.positions[cells])
-            W[cells] += self.growth_speedup * substrate_friction_virial(
+            W[cells] += substrate_friction_virial(
                 len(cells), x, np.ascontiguousarray(n), 0.5 * L,
                 np.ascontiguousarray(atoms.arrays["radius"][cells]), self.params.eta1,
                 np.ascontiguousarray(v[cells]), np.ascontiguousarray(w[cells]))

@@ -1,0 +1,203 @@
+"""Scenes with gel and substrate: the calculator's combined terms and what a scene evaluates."""
+import numpy as np
+import pytest
+
+from asefilm import BiofilmCalculator, OverdampedDynamics, ParameterError, Parameters, scenes
+from asefilm.agents import CELL, GEL, make_cells
+from asefilm.gel import GelParameters, prepare_gel
+from helpers import rotation_matrix
+
+
+def small_confined(seed=0, substrate=True):
+    """A small gel block with a few cells pushed into it and onto the substrate."""
+    gp = GelParameters(E_gel=2e3)
+    net = prepare_gel(gp, (9.0, 9.0, 7.0), seed=seed, vacate_radius=2.6, substrate=substrate,
+                      shape="hemisphere" if substrate else "sphere")
+    rng = np.random.default_rng(seed)
+    # perturb the gel so bonds and angles are strained
+    net.positions = net.positions + rng.normal(scale=0.05, size=net.positions.shape)
+    z0 = 0.75 if substrate else 0.0
+    x = np.array([[0.0, 0.0, z0], [1.2, 0.9, z0 + 0.3], [-0.9, -0.6, z0 + 0.9]])
+    u = rng.normal(size=(3, 3))
+    u[0] = [1, 0, 0.2]
+    u[1] = [0.3, 1, 0.6]
+    L = np.array([2.5, 2.0, 1.5])
+    cells = make_cells(x, u, L)
+    atoms = net.to_atoms() + cells
+    terms = ["cell_cell", "cell_gel", "gel_bonds", "gel_angles"]
+    if substrate:
+        terms += ["cell_substrate", "gel_substrate"]
+    atoms.calc = BiofilmCalculator(Parameters(), terms=terms, gel=net)
+    return atoms
+
+
+def test_all_terms_are_active_in_the_test_configuration():
+    atoms = small_confined()
+    atoms.get_forces()
+    s = atoms.calc.stats
+    assert s["contacts"] >= 1 and s["gel_contacts"] >= 3
+    f = atoms.get_forces()
+    G = atoms.calc.gel.n_particles
+    assert np.abs(f[:G]).max() > 0
+
+
+@pytest.mark.parametrize("substrate", [True, False])
+def test_forces_and_torques_are_energy_derivatives_with_every_term(substrate):
+    atoms = small_confined(substrate=substrate)
+    F = atoms.get_forces()
+    T = atoms.calc.get_property("torques", atoms)
+    G = atoms.calc.gel.n_particles
+    x0 = atoms.positions.copy()
+    h = 1e-6
+    rng = np.random.default_rng(1)
+    # all cells and a sample of gel spheres, including the most loaded ones
+    idx = list(range(G, len(atoms))) + list(np.argsort(-np.abs(F[:G]).sum(1))[:8]) \
+        + list(rng.choice(G, 8, replace=False))
+    scale = np.abs(F).max()
+    for i in idx:
+        for a in range(3):
+            x = x0.copy()
+            x[i, a] += h
+            atoms.positions = x
+            ep = atoms.get_potential_energy()
+            x[i, a] -= 2 * h
+            atoms.positions = x
+            em = atoms.get_potential_energy()
+            assert -(ep - em) / (2 * h) == pytest.approx(F[i, a], abs=1e-5 * scale)
+    atoms.positions = x0
+    u0 = atoms.arrays["director"].copy()
+    for i in range(G, len(atoms)):
+        for a in range(3):
+            es = []
+            for sgn in (1, -1):
+                u = u0.copy()
+                u[i] = rotation_matrix(np.eye(3)[a], sgn * h) @ u0[i]
+                atoms.arrays["director"] = u
+                es.append(atoms.get_potential_energy())
+            assert -(es[0] - es[1]) / (2 * h) == pytest.approx(T[i, a], abs=1e-5 * scale)
+    atoms.arrays["director"] = u0
+
+
+def test_newton_third_law_without_substrate():
+    atoms = small_confined(substrate=False)
+    F = atoms.get_forces()
+    T = atoms.calc.get_property("torques", atoms)
+    scale = np.abs(F).max() * len(atoms)
+    np.testing.assert_allclose(F.sum(0), 0, atol=1e-11 * scale)
+    L = np.cross(atoms.positions, F).sum(0) + T.sum(0)
+    np.testing.assert_allclose(L, 0, atol=1e-10 * scale)
+
+
+def test_total_virial_is_minus_sum_x_f_without_substrate():
+    atoms = small_confined(substrate=False)
+    W = atoms.calc.get_property("virials", atoms)
+    F = atoms.get_forces()
+    np.testing.assert_allclose(W.sum(0), -np.einsum("ia,ib->ab", atoms.positions, F),
+                               atol=1e-9 * np.abs(W).sum())
+
+
+def _forbid(monkeypatch, module, names):
+    import importlib
+    mod = importlib.import_module(module)
+    for name in names:
+        def boom(*a, _n=name, **k):
+            raise AssertionError(f"{module}.{_n} was evaluated")
+        monkeypatch.setattr(mod, name, boom)
+
+
+def test_scenes_evaluate_only_their_terms(monkeypatch):
+    # G-I: no substrate kernel at all
+    atoms = scenes.embedded(seed=0, gel_extent=14.0)
+    assert atoms.calc.terms == ("cell_cell", "cell_gel", "gel_bonds", "gel_angles")
+    _forbid(monkeypatch, "asefilm.kernels.substrate",
+            ["cell_substrate_forces", "gel_substrate_forces", "substrate_friction_matrices",
+             "substrate_friction_virial"])
+    dyn = OverdampedDynamics(atoms, 10.0, seed=0, growth_speedup=1000)
+    dyn.run(3)
+    dyn.get_stresses()
+    # free growth: no gel kernel, no substrate kernel
+    _forbid(monkeypatch, "asefilm.kernels.cellgel", ["cellgel_forces", "build_cross_list"])
+    _forbid(monkeypatch, "asefilm.kernels.gel", ["bond_forces", "angle_forces"])
+    atoms = scenes.free_growth(seed=0)
+    dyn = OverdampedDynamics(atoms, 10.0, seed=0, growth_speedup=1000)
+    dyn.run(3)
+    dyn.get_stresses()
+    # forces alone never compute the virial
+    calls = []
+    orig = BiofilmCalculator.calculate
+
+    def spy(self, atoms=None, properties=("energy",), system_changes=()):
+        calls.append(tuple(properties))
+        return orig(self, atoms, properties, system_changes)
+    monkeypatch.setattr(BiofilmCalculator, "calculate", spy)
+    dyn.run(3)
+    assert all(p in (("forces",),) for p in calls)
+    assert "virials" not in atoms.calc.results
+
+
+def test_sandwiched_and_on_substrate_scenes():
+    atoms = scenes.sandwiched(seed=2, gel_extent=(16.0, 16.0, 8.0))
+    calc = atoms.calc
+    assert set(calc.terms) == {"cell_cell", "cell_gel", "gel_bonds", "gel_angles",
+                               "cell_substrate", "gel_substrate"}
+    G = calc.gel.n_particles
+    sp = atoms.arrays["species"]
+    assert np.all(sp[:G] == GEL) and np.all(sp[G:] == CELL)
+    assert atoms.positions[:G, 2].min() >= calc.gel.params.R_gel - 1e-12
+    cell = atoms.positions[G]
+    assert cell[2] == pytest.approx(calc.params.R)
+    d = np.linalg.norm(atoms.positions[:G] - cell, axis=1)
+    assert d.min() > calc.params.R + calc.gel.params.R_gel
+    a2 = scenes.sandwiched(seed=2, gel_extent=(16.0, 16.0, 8.0))
+    assert np.array_equal(a2.positions, atoms.positions)
+    ko = scenes.sandwiched(seed=2, gel_extent=(16.0, 16.0, 8.0), knockout="both")
+    assert ko.calc.params.Sigma0 == 0 and ko.calc.params.gamma_cg == 0
+    soft = scenes.sandwiched(seed=2, gel_extent=(16.0, 16.0, 8.0), E_gel=2e4,
+                             soft_cylinder=(10.0, 4.0))
+    k = soft.calc.gel.k_bond
+    assert k.max() / k.min() == pytest.approx(10.0, rel=1e-12)
+    sub = scenes.on_substrate(seed=0)
+    assert sub.calc.terms == ("cell_cell", "cell_substrate")
+    dyn = OverdampedDynamics(sub, 30.0, seed=0, growth_speedup=1e4)
+    dyn.run_until(n_cells=2, max_steps=20000)
+    dyn.run_until(time=dyn.time + 600.0)
+    z = sub.positions[:, 2]
+    assert dyn.n_cells == 2
+    # the founder's daughters lie adhered, within the shell of the substrate
+    assert np.all(np.abs(z - sub.calc.params.R) < sub.calc.params.shell)
+    assert np.all(np.abs(sub.arrays["director"][:, 2]) < 0.2)
+
+
+def test_lateral_compression_moves_the_anchors():
+    atoms = scenes.embedded(seed=0, gel_extent=14.0)
+    G = atoms.calc.gel.n_particles
+    anchored = atoms.calc.gel.anchored
+    x0 = atoms.positions[:G][anchored].copy()
+    dyn = OverdampedDynamics(atoms, 5.0, seed=0, growth_speedup=1000, growth=False)
+    dyn.callbacks.append(scenes.LateralCompression(atoms, strain=0.1, time=0.0, ramp=0.0))
+    dyn.run(2)
+    x = atoms.positions[:G][anchored]
+    np.testing.assert_allclose(x[:, :2], 0.9 * x0[:, :2], rtol=1e-12)
+    np.testing.assert_allclose(x[:, 2], x0[:, 2])
+
+
+def test_bad_scene_input():
+    with pytest.raises(ValueError, match=r"is too small: the vacated region"):
+        scenes.embedded(seed=0, gel_extent=8.0)
+    with pytest.raises(ValueError, match=r"^gel_extent must be a positive side in um or three "
+                                         r"sides \(Lx, Ly, Lz\), got -5.0$"):
+        scenes.embedded(seed=0, gel_extent=-5.0)
+    with pytest.raises(ValueError, match=r"^knockout must be one of \[None, 'gel'\], got "
+                                         r"'substrate'$"):
+        scenes.embedded(seed=0, gel_extent=14.0, knockout="substrate")
+    with pytest.raises(ValueError, match=r"^on_substrate has no gel; gel_extent must be None, "
+                                         r"got 20.0$"):
+        scenes.on_substrate(seed=0, gel_extent=20.0)
+    with pytest.raises(ParameterError, match=r"^GelParameters.E_gel"):
+        scenes.embedded(seed=0, gel_extent=14.0, E_gel=1e8)
+    with pytest.raises(ParameterError, match=r"^Parameters.gamma_cg \(cell-gel adhesion energy, "
+                                             r"pN/um\) = -1.0 is outside the allowed range "
+                                             r"\[0.0, inf\)$"):
+        Parameters(gamma_cg=-1.0)
+    with pytest.raises(TypeError, match=r"^seed must be an int, got 1.5$"):
+        scenes.sandwiched(seed=1.5)
