@@ -22,7 +22,7 @@ import math
 import numpy as np
 
 from .._numba import JIT, dual, njit, prange
-from .geometry import segment_distance2
+from .cellcell import segment_closest_minmax
 
 #: stencil half-width in bins; the bin is the largest listed centre distance / STENCIL
 STENCIL = 3
@@ -104,9 +104,14 @@ def _scan_sorted(a, ys, us, hs, rs, box, skin, nb, sbin, start, slots, cap):
                         & (box[q, 3] >= loy) & (box[q, 4] <= hiz) & (box[q, 5] >= loz)):
                     continue
                 cut = rs[a] + rs[q] + skin
-                s2 = segment_distance2(ys[a, 0], ys[a, 1], ys[a, 2], us[a, 0], us[a, 1], us[a, 2],
-                                       hs[a], ys[q, 0], ys[q, 1], ys[q, 2], us[q, 0], us[q, 1],
-                                       us[q, 2], hs[q])
+                s, t = segment_closest_minmax(ys[a, 0], ys[a, 1], ys[a, 2], us[a, 0], us[a, 1],
+                                              us[a, 2], hs[a], ys[q, 0], ys[q, 1], ys[q, 2],
+                                              us[q, 0], us[q, 1], us[q, 2], hs[q])
+                # as geometry.segment_distance2
+                dx = ys[a, 0] + s * us[a, 0] - ys[q, 0] - t * us[q, 0]
+                dy = ys[a, 1] + s * us[a, 1] - ys[q, 1] - t * us[q, 1]
+                dz = ys[a, 2] + s * us[a, 2] - ys[q, 2] - t * us[q, 2]
+                s2 = dx * dx + dy * dy + dz * dz
                 if s2 < cut * cut:
                     if cnt < cap:
                         slots[a, cnt] = q
