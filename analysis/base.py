@@ -270,7 +270,7 @@ def binned_sum(flat_index, n_bins, values=None):
         return np.bincount(flat_index, minlength=n_bins).astype(np.int64)
     v = np.asarray(values, dtype=float)
     tail = v.shape[1:]
-    v2 = v.reshape(len(v), -1)
+    v2 = v.reshape(len(v), int(np.prod(tail, dtype=np.int64)))  # also for zero cells
     out = np.empty((n_bins, v2.shape[1]))
     for j in range(v2.shape[1]):
         out[:, j] = np.bincount(flat_index, weights=v2[:, j], minlength=n_bins)

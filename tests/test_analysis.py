@@ -557,3 +557,10 @@ def test_first_principal_direction_map():
     np.testing.assert_allclose(res.binned.n1_order[0][filled], 1.0, atol=1e-6)
     np.testing.assert_allclose(np.abs(res.binned.n1_director[0][filled][:, 0]), 1.0, atol=1e-6)
     np.testing.assert_allclose(res.binned.alpha[0][filled], 1.0, atol=1e-12)
+
+
+def test_binned_sum_of_no_cells_is_zero():
+    from asefilm.analysis.base import binned_sum
+    out = binned_sum(np.zeros(0, np.int64), 4, np.zeros((0, 3, 3)))
+    assert out.shape == (4, 3, 3) and np.all(out == 0)
+    assert binned_sum(np.zeros(0, np.int64), 3).tolist() == [0, 0, 0]

@@ -1,0 +1,50 @@
+"""Shared driver of the example scripts: grow a scene, write H5MD, print a summary."""
+import argparse
+import os
+import time
+
+import numpy as np
+
+from asefilm import H5MDWriter, OverdampedDynamics, write_extxyz
+
+
+def parser(description, cells=200, gel_extent=24.0, speedup=1e4):
+    ap = argparse.ArgumentParser(description=description,
+                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    ap.add_argument("--cells", type=int, default=cells, help="stop at this many cells")
+    ap.add_argument("--gel-extent", type=float, default=gel_extent,
+                    help="side of the gel box (um); see asefilm.scenes for its error")
+    ap.add_argument("--growth-speedup", type=float, default=speedup,
+                    help="c: ambient drag factor (time compression)")
+    ap.add_argument("--timestep", type=float, default=60.0, help="largest step (s)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--interval", type=int, default=200, help="steps between frames")
+    ap.add_argument("--outdir", default="runs", help="where trajectories go")
+    return ap
+
+
+def grow(atoms, name, args, callbacks=()):
+    """Grow ``atoms`` to ``args.cells`` cells; H5MD trajectory and final extended XYZ.
+    ``callbacks`` are step callbacks ``fn(dyn, t, dt)`` (e.g. a compression)."""
+    os.makedirs(args.outdir, exist_ok=True)
+    path = os.path.join(args.outdir, name + ".h5")
+    dyn = OverdampedDynamics(atoms, args.timestep, seed=args.seed,
+                             growth_speedup=args.growth_speedup)
+    dyn.callbacks.extend(callbacks)
+    t0 = time.perf_counter()
+    with H5MDWriter(path, dyn, mode="w", compression="gzip") as writer:
+        dyn.attach(writer, interval=args.interval)
+        reason = dyn.run_until(n_cells=args.cells)
+        writer()
+    wall = time.perf_counter() - t0
+    cells = atoms.arrays["species"] == 0
+    S = dyn.get_stresses()[cells]
+    p = -np.trace(S, axis1=1, axis2=2) / 3
+    x = atoms.positions[cells]
+    write_extxyz(os.path.join(args.outdir, name + "-final.xyz"), atoms[cells],
+                 stresses=S)
+    g = np.linalg.eigvalsh(np.cov((x - x.mean(0)).T))
+    print(f"{name:28s} {dyn.n_cells:5d} cells  t = {dyn.time / 3600:5.2f} h  {dyn.nsteps:7d} steps"
+          f"  wall {wall:7.1f} s  mean p = {p.mean():8.2f} Pa  aspect ratio "
+          f"{np.sqrt(g[-1] / g[0]):.2f}  ({reason}) -> {path}")
+    return dyn

@@ -1,0 +1,24 @@
+"""G-II: grow a biofilm between glass and a soft (300 Pa) and a stiff (30 kPa) gel.
+
+    python examples/grow_sandwiched.py --cells 200
+
+Writes runs/sandwiched-<E>Pa.h5 and runs/sandwiched-<E>Pa-final.xyz; analyse
+with ``asefilm analyze runs/sandwiched-300Pa.h5 --output DIR --substrate``.
+"""
+from _common import grow, parser
+
+from asefilm import scenes
+
+
+def main():
+    ap = parser(__doc__.splitlines()[0])
+    ap.add_argument("--height", type=float, default=14.0, help="gel height above the glass (um)")
+    args = ap.parse_args()
+    for E in (300.0, 3.0e4):
+        atoms = scenes.sandwiched(seed=args.seed, E_gel=E,
+                                  gel_extent=(args.gel_extent, args.gel_extent, args.height))
+        grow(atoms, f"sandwiched-{E:g}Pa", args)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,30 @@
+"""The paper's numerical experiments on G-II biofilms, small: adhesion knock-outs,
+a soft gel cylinder, and lateral biaxial compression of the gel.
+
+    python examples/numerical_experiments.py --cells 150
+
+Each run writes runs/<name>.h5.
+"""
+from _common import grow, parser
+
+from asefilm import scenes
+
+
+def main():
+    ap = parser(__doc__.splitlines()[0], cells=150)
+    ap.add_argument("--height", type=float, default=14.0)
+    ap.add_argument("--compress-at", type=float, default=4.0,
+                    help="growth time (h) of the lateral compression (paper: ~11 h at 4500 cells)")
+    args = ap.parse_args()
+    ext = (args.gel_extent, args.gel_extent, args.height)
+    for ko in ("substrate", "gel", "both"):
+        grow(scenes.sandwiched(seed=args.seed, gel_extent=ext, E_gel=1e4, knockout=ko),
+             f"knockout-{ko}", args)
+    grow(scenes.sandwiched(seed=args.seed, gel_extent=ext, E_gel=2e4, soft_cylinder=(10.0, 8.0)),
+         "soft-cylinder", args)
+    atoms = scenes.sandwiched(seed=args.seed, gel_extent=ext, E_gel=1e4)
+    squeeze = scenes.LateralCompression(atoms, strain=0.2, time=args.compress_at * 3600, ramp=60.0)
+    grow(atoms, "lateral-compression", args, callbacks=[squeeze])
+
+if __name__ == "__main__":
+    main()
