@@ -8,8 +8,12 @@ colony, many overlaps into the hard core), reports
 * us per cell per step of OverdampedDynamics (calculator + integrator +
   growth and division), adaptive step,
 * the cost of one neighbour-list build and how often the list was rebuilt,
-* peak resident memory of the process and its growth over the baseline
-  after imports.
+* peak resident memory of the process, its growth over the baseline after
+  imports, and the part of that growth left after the kernels are compiled
+  or loaded from numba's cache (the data of the run).
+
+``--shuffle`` numbers the agents in random order instead of lattice order:
+the state of a grown colony, whose daughters are appended at the end.
 
 Each (N, threads) point runs in its own process so peak memory is its own.
 
@@ -17,6 +21,7 @@ Usage::
 
     python benchmarks/bench_engine.py            # 1,000 / 5,000 / 50,000 cells, 1 and 2 threads
     python benchmarks/bench_engine.py --smoke    # tiny sizes, seconds (CI)
+    python benchmarks/bench_engine.py --sizes 5000 --threads 2   # one point
 
 Writes ``benchmarks/results/engine.json`` (``engine-smoke.json`` in smoke mode).
 """
@@ -38,7 +43,7 @@ def rss_mb():
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def dense_colony(n, seed=0):
+def dense_colony(n, seed=0, shuffle=False):
     import numpy as np
     from asefilm import BiofilmCalculator, Parameters, make_cells
     p = Parameters()
@@ -49,19 +54,22 @@ def dense_colony(n, seed=0):
     u = rng.normal(size=(n, 3))
     u /= np.linalg.norm(u, axis=1)[:, None]
     L = rng.uniform(p.L0, p.Lmax, n)
+    if shuffle:
+        perm = rng.permutation(n)
+        x, u, L = x[perm], u[perm], L[perm]
     atoms = make_cells(x, u, L, p, seed=seed)
     atoms.calc = BiofilmCalculator(p)
     return atoms
 
 
-def measure(n, steps, repeats):
+def measure(n, steps, repeats, shuffle=False):
     """One point, run in a child process; prints a JSON line."""
     import numpy as np
     from asefilm import OverdampedDynamics, _numba
     from asefilm.kernels.cellcell import cellcell_forces
     from asefilm.kernels.neighbors import build_half_list, chunk_bounds
     base = rss_mb()
-    atoms = dense_colony(n)
+    atoms = dense_colony(n, shuffle=shuffle)
     calc = atoms.calc
     p = calc.params
     x = atoms.positions.copy()
@@ -88,6 +96,7 @@ def measure(n, steps, repeats):
     contacts = int(res[-1])
     dyn = OverdampedDynamics(atoms, 1.0, seed=0, growth_speedup=1000)
     dyn.run(2)
+    compiled = rss_mb()
     b0 = calc.stats["builds"]
     s0 = dyn.nsteps
     n0 = len(atoms)
@@ -107,6 +116,7 @@ def measure(n, steps, repeats):
         "steps_per_rebuild": (dyn.nsteps - s0) / max(rebuilds, 1),
         "divisions": len(atoms) - n0,
         "peak_rss_mb": rss_mb(), "rss_growth_mb": rss_mb() - base,
+        "rss_data_mb": rss_mb() - compiled, "shuffled": bool(shuffle),
     }
     print("RESULT " + json.dumps(out), flush=True)
 
@@ -118,9 +128,11 @@ def main(argv=None):
     ap.add_argument("--threads", type=int, nargs="*", default=None)
     ap.add_argument("--child", type=int, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--steps", type=int, default=None)
+    ap.add_argument("--shuffle", action="store_true",
+                    help="agents numbered in random order (a grown colony)")
     a = ap.parse_args(argv)
     if a.child is not None:
-        measure(a.child, a.steps, 3 if a.child >= 20000 else 7)
+        measure(a.child, a.steps, 3 if a.child >= 20000 else 7, a.shuffle)
         return 0
     sizes = a.sizes or ([300, 2500] if a.smoke else [1000, 5000, 50000])
     threads = a.threads or ([1, 2] if not a.smoke else [2])
@@ -129,7 +141,8 @@ def main(argv=None):
         steps = a.steps or (5 if a.smoke else max(20, min(400, 400000 // n)))
         for th in threads:
             env = dict(os.environ, NUMBA_NUM_THREADS=str(th))
-            cp = subprocess.run([sys.executable, __file__, "--child", str(n), "--steps", str(steps)],
+            cmd = [sys.executable, __file__, "--child", str(n), "--steps", str(steps)]
+            cp = subprocess.run(cmd + (["--shuffle"] if a.shuffle else []),
                                 env=env, capture_output=True, text=True)
             line = [ln for ln in cp.stdout.splitlines() if ln.startswith("RESULT ")]
             if cp.returncode != 0 or not line:
@@ -141,16 +154,18 @@ def main(argv=None):
                   f"{r['us_per_cell_step']:6.3f} us/cell/step  build {r['build_ms']:8.2f} ms "
                   f"({r['build_over_kernel']:.1f} kernels), every {r['steps_per_rebuild']:.1f} "
                   f"steps  pairs/cell {r['pairs_per_cell']:.1f}  peak {r['peak_rss_mb']:.0f} MB "
-                  f"(+{r['rss_growth_mb']:.0f})", flush=True)
+                  f"(+{r['rss_growth_mb']:.0f}, data +{r['rss_data_mb']:.0f})", flush=True)
     hdr = ("cells", "thr", "ns/pair", "us/cell/step", "build ms", "steps/rebuild", "pairs/cell",
-           "contacts/cell", "peak MB", "+MB")
+           "contacts/cell", "peak MB", "+MB", "data +MB")
     print("\n| " + " | ".join(hdr) + " |")
     print("|" + "---|" * len(hdr))
     for r in rows:
         print(f"| {r['cells']} | {r['threads']} | {r['ns_per_pair']:.1f} | {r['us_per_cell_step']:.3f} "
               f"| {r['build_ms']:.2f} | {r['steps_per_rebuild']:.1f} | {r['pairs_per_cell']:.1f} | "
-              f"{r['contacts_per_cell']:.1f} | {r['peak_rss_mb']:.0f} | {r['rss_growth_mb']:.0f} |")
-    out = HERE / "results" / ("engine-smoke.json" if a.smoke else "engine.json")
+              f"{r['contacts_per_cell']:.1f} | {r['peak_rss_mb']:.0f} | {r['rss_growth_mb']:.0f} | "
+              f"{r['rss_data_mb']:.0f} |")
+    name = "engine-smoke" if a.smoke else "engine"
+    out = HERE / "results" / (name + ("-shuffled" if a.shuffle else "") + ".json")
     out.parent.mkdir(exist_ok=True)
     out.write_text(json.dumps({"rows": rows, "command": " ".join([sys.executable] + sys.argv)},
                               indent=1))

@@ -15,8 +15,10 @@ origin; ``W_i / V_i`` is then a stress positive in tension, as for the
 calculator's ``virials``.
 
 Kernels take arrays and return arrays.  Terms are split into ``bounds``
-ranges, one per thread, each with private accumulation buffers that are
-summed in a second pass, so the parallel variants are race-free.
+ranges, one per thread, each with a private accumulation buffer (one
+record ``fx fy fz e`` per agent, a single cache line) that is summed in a
+second pass, so the parallel variants are race-free.  The angle kernel
+keeps the vertex's force in registers along a run of angles that share it.
 """
 import math
 
@@ -58,10 +60,10 @@ def bond_forces(x, bonds, rest, k, bounds, want_virial):
     n = x.shape[0]
     nch = bounds.shape[0] - 1
     nv = n if want_virial else 0
-    Eb = np.zeros((nch, n))
-    Fb = np.zeros((nch, n, 3))
+    acc = np.zeros((nch, n, 4))  # fx fy fz e: one record per agent
     Wb = np.zeros((nch, nv, 3, 3))
     for c in prange(nch):
+        Ac = acc[c]
         for b in range(bounds[c], bounds[c + 1]):
             i = bonds[b, 0]
             j = bonds[b, 1]
@@ -71,8 +73,6 @@ def bond_forces(x, bonds, rest, k, bounds, want_virial):
             r = math.sqrt(dx * dx + dy * dy + dz * dz)
             s = r - rest[b]
             e = 0.5 * k[b] * s * s
-            Eb[c, i] += 0.5 * e
-            Eb[c, j] += 0.5 * e
             if r > 0.0:
                 g = -k[b] * s / r  # force on i = g * (x_i - x_j)
             else:  # coincident ends: no direction, the force is a subgradient 0
@@ -80,12 +80,14 @@ def bond_forces(x, bonds, rest, k, bounds, want_virial):
             fx = g * dx
             fy = g * dy
             fz = g * dz
-            Fb[c, i, 0] += fx
-            Fb[c, i, 1] += fy
-            Fb[c, i, 2] += fz
-            Fb[c, j, 0] -= fx
-            Fb[c, j, 1] -= fy
-            Fb[c, j, 2] -= fz
+            Ac[i, 0] += fx
+            Ac[i, 1] += fy
+            Ac[i, 2] += fz
+            Ac[i, 3] += 0.5 * e
+            Ac[j, 0] -= fx
+            Ac[j, 1] -= fy
+            Ac[j, 2] -= fz
+            Ac[j, 3] += 0.5 * e
             if want_virial:
                 # (c - x_i) (x) f_i = (-d/2) (x) f ; (c - x_j) (x) (-f) = same
                 d = (dx, dy, dz)
@@ -95,15 +97,25 @@ def bond_forces(x, bonds, rest, k, bounds, want_virial):
                         w = -0.5 * d[a] * f[q]
                         Wb[c, i, a, q] += w
                         Wb[c, j, a, q] += w
-    E = np.zeros(n)
-    F = np.zeros((n, 3))
+    E = np.empty(n)
+    F = np.empty((n, 3))
     W = np.zeros((nv, 3, 3))
     for i in prange(n):
+        s0 = 0.0
+        s1 = 0.0
+        s2 = 0.0
+        s3 = 0.0
         for c in range(nch):
-            E[i] += Eb[c, i]
-            for a in range(3):
-                F[i, a] += Fb[c, i, a]
-            if want_virial:
+            s0 += acc[c, i, 0]
+            s1 += acc[c, i, 1]
+            s2 += acc[c, i, 2]
+            s3 += acc[c, i, 3]
+        F[i, 0] = s0
+        F[i, 1] = s1
+        F[i, 2] = s2
+        E[i] = s3
+        if want_virial:
+            for c in range(nch):
                 for a in range(3):
                     for q in range(3):
                         W[i, a, q] += Wb[c, i, a, q]
@@ -160,21 +172,42 @@ def angle_forces(x, angles, rest, k, bounds, want_virial):
     n = x.shape[0]
     nch = bounds.shape[0] - 1
     nv = n if want_virial else 0
-    Eb = np.zeros((nch, n))
-    Fb = np.zeros((nch, n, 3))
+    acc = np.zeros((nch, n, 4))  # fx fy fz e: one record per agent
     Wb = np.zeros((nch, nv, 3, 3))
     third = 1.0 / 3.0
     for c in prange(nch):
+        Ac = acc[c]
+        # the vertex's force and energy stay in registers while consecutive
+        # angles share it (build_angles sorts by vertex)
+        jc = -1
+        vx = 0.0
+        vy = 0.0
+        vz = 0.0
+        ve = 0.0
         for t in range(bounds[c], bounds[c + 1]):
             i = angles[t, 0]
             j = angles[t, 1]
             m = angles[t, 2]
-            ax = x[i, 0] - x[j, 0]
-            ay = x[i, 1] - x[j, 1]
-            az = x[i, 2] - x[j, 2]
-            bx = x[m, 0] - x[j, 0]
-            by = x[m, 1] - x[j, 1]
-            bz = x[m, 2] - x[j, 2]
+            if j != jc:
+                if jc >= 0:
+                    Ac[jc, 0] += vx
+                    Ac[jc, 1] += vy
+                    Ac[jc, 2] += vz
+                    Ac[jc, 3] += ve
+                jc = j
+                vx = 0.0
+                vy = 0.0
+                vz = 0.0
+                ve = 0.0
+            xj0 = x[j, 0]
+            xj1 = x[j, 1]
+            xj2 = x[j, 2]
+            ax = x[i, 0] - xj0
+            ay = x[i, 1] - xj1
+            az = x[i, 2] - xj2
+            bx = x[m, 0] - xj0
+            by = x[m, 1] - xj1
+            bz = x[m, 2] - xj2
             a2 = ax * ax + ay * ay + az * az
             b2 = bx * bx + by * by + bz * bz
             cx = ay * bz - az * by
@@ -185,9 +218,10 @@ def angle_forces(x, angles, rest, k, bounds, want_virial):
             zeta = math.atan2(cn, dot)
             s = zeta - rest[t]
             e = 0.5 * k[t] * s * s
-            Eb[c, i] += third * e
-            Eb[c, j] += third * e
-            Eb[c, m] += third * e
+            et = third * e
+            Ac[i, 3] += et
+            ve += et
+            Ac[m, 3] += et
             if a2 == 0.0 or b2 == 0.0:
                 continue  # a member on the vertex: the angle is undefined
             if cn > 1e-300 and cn > 1e-14 * math.sqrt(a2 * b2):
@@ -205,15 +239,15 @@ def angle_forces(x, angles, rest, k, bounds, want_virial):
             fkx = gk * (by * nz - bz * ny)
             fky = gk * (bz * nx - bx * nz)
             fkz = gk * (bx * ny - by * nx)
-            Fb[c, i, 0] += fix
-            Fb[c, i, 1] += fiy
-            Fb[c, i, 2] += fiz
-            Fb[c, m, 0] += fkx
-            Fb[c, m, 1] += fky
-            Fb[c, m, 2] += fkz
-            Fb[c, j, 0] -= fix + fkx
-            Fb[c, j, 1] -= fiy + fky
-            Fb[c, j, 2] -= fiz + fkz
+            Ac[i, 0] += fix
+            Ac[i, 1] += fiy
+            Ac[i, 2] += fiz
+            Ac[m, 0] += fkx
+            Ac[m, 1] += fky
+            Ac[m, 2] += fkz
+            vx -= fix + fkx
+            vy -= fiy + fky
+            vz -= fiz + fkz
             if want_virial:
                 # centroid relative to the vertex: g = (a + b)/3
                 gx = (ax + bx) * third
@@ -230,15 +264,30 @@ def angle_forces(x, angles, rest, k, bounds, want_virial):
                         Wb[c, i, p, q] += ri[p] * fi[q]
                         Wb[c, j, p, q] += rj[p] * fj[q]
                         Wb[c, m, p, q] += rk[p] * fk[q]
-    E = np.zeros(n)
-    F = np.zeros((n, 3))
+        if jc >= 0:
+            Ac[jc, 0] += vx
+            Ac[jc, 1] += vy
+            Ac[jc, 2] += vz
+            Ac[jc, 3] += ve
+    E = np.empty(n)
+    F = np.empty((n, 3))
     W = np.zeros((nv, 3, 3))
     for i in prange(n):
+        s0 = 0.0
+        s1 = 0.0
+        s2 = 0.0
+        s3 = 0.0
         for c in range(nch):
-            E[i] += Eb[c, i]
-            for a in range(3):
-                F[i, a] += Fb[c, i, a]
-            if want_virial:
+            s0 += acc[c, i, 0]
+            s1 += acc[c, i, 1]
+            s2 += acc[c, i, 2]
+            s3 += acc[c, i, 3]
+        F[i, 0] = s0
+        F[i, 1] = s1
+        F[i, 2] = s2
+        E[i] = s3
+        if want_virial:
+            for c in range(nch):
                 for a in range(3):
                     for q in range(3):
                         W[i, a, q] += Wb[c, i, a, q]
