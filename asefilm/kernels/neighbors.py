@@ -220,26 +220,18 @@ def build_half_list(x, u, h, r, skin):
 def max_endpoint_displacement(x, u, h, ref_a, ref_b):
     """Largest displacement (um) of a segment end point since the reference."""
     n = x.shape[0]
-    best = np.zeros(n)
-    for i in prange(n):
-        m = 0.0
-        for sgn in (-1.0, 1.0):
-            dx = x[i, 0] + sgn * h[i] * u[i, 0]
-            dy = x[i, 1] + sgn * h[i] * u[i, 1]
-            dz = x[i, 2] + sgn * h[i] * u[i, 2]
-            if sgn < 0:
-                dx -= ref_a[i, 0]
-                dy -= ref_a[i, 1]
-                dz -= ref_a[i, 2]
-            else:
-                dx -= ref_b[i, 0]
-                dy -= ref_b[i, 1]
-                dz -= ref_b[i, 2]
-            m = max(m, dx * dx + dy * dy + dz * dz)
-        best[i] = m
     mx = 0.0
-    for i in range(n):
-        mx = max(mx, best[i])
+    for i in prange(n):  # a max reduction: no per-agent buffer
+        hx = h[i] * u[i, 0]
+        hy = h[i] * u[i, 1]
+        hz = h[i] * u[i, 2]
+        ax = x[i, 0] - hx - ref_a[i, 0]
+        ay = x[i, 1] - hy - ref_a[i, 1]
+        az = x[i, 2] - hz - ref_a[i, 2]
+        bx = x[i, 0] + hx - ref_b[i, 0]
+        by = x[i, 1] + hy - ref_b[i, 1]
+        bz = x[i, 2] + hz - ref_b[i, 2]
+        mx = max(mx, max(ax * ax + ay * ay + az * az, bx * bx + by * by + bz * bz))
     return math.sqrt(mx)
 
 
