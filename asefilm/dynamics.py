@@ -155,10 +155,17 @@ class OverdampedDynamics(MolecularDynamics):
         self.eta_gel = calc.gel.params.eta_gel if calc.gel is not None else 0.0
         if gel_speedup == "auto":
             kmax = float(calc._gel_k.max()) if calc.gel is not None and len(calc._gel_k) else 0.0
-            # the gel's explicit limit equals that of a newborn cell in a
-            # contact of overlap 0.1 um: the gel does not limit the step
-            k_ref = 3.75 * p.E0 * math.sqrt(p.R * 0.1) * (1.0 + 3.0 / p.L0)
-            gel_speedup = max(c, kmax / k_ref * c * p.eta0 / self.eta_gel) if kmax else c
+            if kmax:
+                # the gel's explicit limit equals that of a newborn cell in a
+                # contact of overlap 0.1 um, counting for a gel sphere its
+                # bonds and up to four such contacts with cells: the gel does
+                # not limit the step
+                Rg = calc.gel.params.R_gel
+                k_c = 3.75 * p.E0 * math.sqrt(2 * Rg * p.R / (Rg + p.R) * 0.1)
+                k_ref = 3.75 * p.E0 * math.sqrt(p.R * 0.1) * (1.0 + 3.0 / p.L0)
+                gel_speedup = max(c, (kmax + 4 * k_c) / k_ref * c * p.eta0 / self.eta_gel)
+            else:
+                gel_speedup = c
         gel_speedup = float(gel_speedup)
         if not (math.isfinite(gel_speedup) and gel_speedup >= 1.0):
             raise ValueError(f"gel_speedup must be 'auto' or a finite number >= 1, got "
