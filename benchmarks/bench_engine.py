@@ -9,8 +9,9 @@ colony, many overlaps into the hard core), reports
   growth and division), adaptive step,
 * the cost of one neighbour-list build and how often the list was rebuilt,
 * peak resident memory of the process, its growth over the baseline after
-  imports, and the part of that growth left after the kernels are compiled
-  or loaded from numba's cache (the data of the run).
+  imports, and its growth during the timed steps, after a warm-up of two
+  steps that compiles (or loads from numba's cache) every kernel: what the
+  run itself adds.
 
 ``--shuffle`` numbers the agents in random order instead of lattice order:
 the state of a grown colony, whose daughters are appended at the end.
