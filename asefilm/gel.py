@@ -54,7 +54,7 @@ from . import _numba
 from .agents import ARRAY_SPECS, GEL, SYMBOLS
 from .kernels.gel import (angle_forces, angle_values, bond_forces, bond_lengths,
                           build_angles, relax_soft_spheres, term_bounds)
-from .parameters import ParameterError
+from .parameters import ParameterError, RangeChecked, _meta
 
 __all__ = ["GelParameters", "GelNetwork", "Cylinder", "prepare_gel",
            "biaxial_compression", "bond_stiffness_for", "MODULUS_CALIBRATION",
@@ -85,13 +85,8 @@ MODULUS_CALIBRATION = {
 }
 
 
-def _meta(unit, doc, low=None, high=None, low_open=True, high_open=True):
-    return {"unit": unit, "doc": doc, "low": low, "high": high,
-            "low_open": low_open, "high_open": high_open}
-
-
 @dataclass(frozen=True)
-class GelParameters:
+class GelParameters(RangeChecked):
     """Every parameter of the gel network, validated on construction.
 
     An invalid value raises :class:`asefilm.ParameterError` naming the
@@ -143,28 +138,10 @@ class GelParameters:
     vacate_radius: float = field(default=2.5, metadata=_meta(
         "um", "vacated radius", 0.0, None, low_open=False))
 
+    _label = "gel parameter"
+
     def __post_init__(self):
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)):
-                raise ParameterError(
-                    f"GelParameters.{f.name} must be a real number, got {v!r} "
-                    f"of type {type(v).__name__}")
-            v = float(v)
-            object.__setattr__(self, f.name, v)
-            m = f.metadata
-            if not math.isfinite(v):
-                raise ParameterError(f"GelParameters.{f.name} must be finite, got {v!r}")
-            lo, hi = m["low"], m["high"]
-            bad = (lo is not None and (v <= lo if m["low_open"] else v < lo)) or \
-                  (hi is not None and (v >= hi if m["high_open"] else v > hi))
-            if bad:
-                lb = "(" if m["low_open"] else "["
-                rb = ")" if m["high_open"] else "]"
-                rng = f"{lb}{lo}, {hi if hi is not None else 'inf'}{rb}"
-                raise ParameterError(
-                    f"GelParameters.{f.name} ({m['doc']}, {m['unit']}) = {v!r} is "
-                    f"outside the allowed range {rng}")
+        self._check_fields()
         if self.rc_angle > self.rc_bond:
             raise ParameterError(
                 f"GelParameters.rc_angle = {self.rc_angle!r} must not exceed "
@@ -205,32 +182,6 @@ class GelParameters:
     def paper_k_r(self) -> float:
         """The paper's estimate ``2 xi0 E_gel`` with ``xi0 = 0.6`` um (pN/um), for reference."""
         return 2.0 * 0.6 * self.E_gel
-
-    # serialisation ------------------------------------------------------
-    def to_dict(self) -> dict:
-        """Plain dict of every field (floats), for files and JSON."""
-        return {f.name: getattr(self, f.name) for f in fields(self)}
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "GelParameters":
-        """Inverse of :meth:`to_dict`; unknown keys are an error."""
-        if not isinstance(d, dict):
-            raise TypeError(f"GelParameters.from_dict expects a dict, got {type(d).__name__}")
-        names = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise ParameterError(
-                f"unknown gel parameter name(s) {unknown}; allowed: {sorted(names)}")
-        return cls(**{k: float(v) for k, v in d.items()})
-
-    def replace(self, **changes) -> "GelParameters":
-        """A validated copy with some fields changed (typos are errors)."""
-        names = {f.name for f in fields(self)}
-        unknown = sorted(set(changes) - names)
-        if unknown:
-            raise ParameterError(
-                f"unknown gel parameter name(s) {unknown}; allowed: {sorted(names)}")
-        return dataclasses.replace(self, **changes)
 
 
 def _calibrated_for(params: GelParameters) -> bool:

@@ -8,7 +8,7 @@ import dataclasses
 import math
 from dataclasses import dataclass, field, fields
 
-__all__ = ["Parameters", "DOUBLING_TIME_S", "ParameterError"]
+__all__ = ["Parameters", "DOUBLING_TIME_S", "ParameterError", "RangeChecked"]
 
 #: mean doubling time of the paper, 45 min, in s
 DOUBLING_TIME_S = 45.0 * 60.0
@@ -28,8 +28,75 @@ def _meta(unit, doc, low=None, high=None, low_open=True, high_open=True):
             "low_open": low_open, "high_open": high_open}
 
 
+class RangeChecked:
+    """Validation and serialisation shared by the parameter dataclasses.
+
+    Each field carries ``metadata`` from :func:`_meta` (unit, description,
+    allowed range); :meth:`_check_fields` converts every value to float and
+    raises :class:`ParameterError` naming the class, field, value and range.
+    """
+
+    #: word used in messages about unknown names
+    _label = "parameter"
+
+    def _check_fields(self):
+        cls = type(self).__name__
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise ParameterError(
+                    f"{cls}.{f.name} must be a real number, got {v!r} "
+                    f"of type {type(v).__name__}")
+            v = float(v)
+            object.__setattr__(self, f.name, v)
+            m = f.metadata
+            if not math.isfinite(v):
+                raise ParameterError(f"{cls}.{f.name} must be finite, got {v!r}")
+            lo, hi = m["low"], m["high"]
+            bad = (lo is not None and (v <= lo if m["low_open"] else v < lo)) or \
+                  (hi is not None and (v >= hi if m["high_open"] else v > hi))
+            if bad:
+                lb = "(" if m["low_open"] else "["
+                rb = ")" if m["high_open"] else "]"
+                rng = f"{lb}{lo}, {hi if hi is not None else 'inf'}{rb}"
+                raise ParameterError(
+                    f"{cls}.{f.name} ({m['doc']}, {m['unit']}) = {v!r} is "
+                    f"outside the allowed range {rng}")
+
+    def _unknown(self_or_cls, names):
+        allowed = {f.name for f in fields(self_or_cls)}
+        unknown = sorted(set(names) - allowed)
+        if unknown:
+            raise ParameterError(f"unknown {self_or_cls._label} name(s) {unknown}; "
+                                 f"allowed: {sorted(allowed)}")
+
+    def to_dict(self) -> dict:
+        """Plain dict of every field (floats), for files and JSON."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    @classmethod
+    def from_dict(cls, d: dict):
+        """Inverse of :meth:`to_dict`; unknown keys are an error."""
+        if not isinstance(d, dict):
+            raise TypeError(f"{cls.__name__}.from_dict expects a dict, got {type(d).__name__}")
+        cls._unknown(cls, d)
+        return cls(**{k: float(v) for k, v in d.items()})
+
+    def replace(self, **changes):
+        """A validated copy with some fields changed (typos are errors)."""
+        self._unknown(changes)
+        return dataclasses.replace(self, **changes)
+
+    @classmethod
+    def describe(cls) -> list[tuple[str, float, str, str]]:
+        """(name, default, unit, description) of every field, for docs."""
+        p = cls()
+        return [(f.name, getattr(p, f.name), f.metadata["unit"], f.metadata["doc"])
+                for f in fields(cls)]
+
+
 @dataclass(frozen=True)
-class Parameters:
+class Parameters(RangeChecked):
     """Every model parameter of the rod-cell model (paper, supplementary text).
 
     The object is immutable and validated on construction; an invalid value
@@ -108,31 +175,7 @@ class Parameters:
         "pN/um", "gel-substrate adhesion energy", 0.0, None, low_open=False))
 
     def __post_init__(self):
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)):
-                raise ParameterError(
-                    f"Parameters.{f.name} must be a real number, got {v!r} "
-                    f"of type {type(v).__name__}")
-            v = float(v)
-            object.__setattr__(self, f.name, v)
-            m = f.metadata
-            if not math.isfinite(v):
-                raise ParameterError(
-                    f"Parameters.{f.name} must be finite, got {v!r}")
-            lo, hi = m["low"], m["high"]
-            bad = False
-            if lo is not None and (v <= lo if m["low_open"] else v < lo):
-                bad = True
-            if hi is not None and (v >= hi if m["high_open"] else v > hi):
-                bad = True
-            if bad:
-                lb = "(" if m["low_open"] else "["
-                rb = ")" if m["high_open"] else "]"
-                rng = f"{lb}{lo}, {hi if hi is not None else 'inf'}{rb}"
-                raise ParameterError(
-                    f"Parameters.{f.name} ({m['doc']}, {m['unit']}) = {v!r} is "
-                    f"outside the allowed range {rng}")
+        self._check_fields()
         if not self.Rc < self.R:
             raise ParameterError(
                 f"Parameters.Rc = {self.Rc!r} must be smaller than "
@@ -172,36 +215,3 @@ class Parameters:
     def torque_noise_amplitude(self) -> float:
         """Random moment per component and step, ``noise_torque E0 R^3`` (pN um)."""
         return self.noise_torque * self.E0 * self.R**3
-
-    # serialisation ------------------------------------------------------
-    def to_dict(self) -> dict:
-        """Plain dict of every field (floats), for files and JSON."""
-        return {f.name: getattr(self, f.name) for f in fields(self)}
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "Parameters":
-        """Inverse of :meth:`to_dict`; unknown keys are an error."""
-        if not isinstance(d, dict):
-            raise TypeError(f"Parameters.from_dict expects a dict, got {type(d).__name__}")
-        names = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise ParameterError(
-                f"unknown parameter name(s) {unknown}; allowed: {sorted(names)}")
-        return cls(**{k: float(v) for k, v in d.items()})
-
-    def replace(self, **changes) -> "Parameters":
-        """A validated copy with some fields changed (typos are errors)."""
-        names = {f.name for f in fields(self)}
-        unknown = sorted(set(changes) - names)
-        if unknown:
-            raise ParameterError(
-                f"unknown parameter name(s) {unknown}; allowed: {sorted(names)}")
-        return dataclasses.replace(self, **changes)
-
-    @classmethod
-    def describe(cls) -> list[tuple[str, float, str, str]]:
-        """(name, default, unit, description) of every field, for docs."""
-        p = cls()
-        return [(f.name, getattr(p, f.name), f.metadata["unit"], f.metadata["doc"])
-                for f in fields(cls)]
