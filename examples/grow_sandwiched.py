@@ -1,6 +1,6 @@
 """G-II: grow a biofilm between glass and a soft (300 Pa) and a stiff (30 kPa) gel.
 
-    python examples/grow_sandwiched.py --cells 200
+    python examples/grow_sandwiched.py --cells 100
 
 Writes runs/sandwiched-<E>Pa.h5 and runs/sandwiched-<E>Pa-final.xyz; analyse
 with ``asefilm analyze runs/sandwiched-300Pa.h5 --output DIR --substrate``.
