@@ -8,11 +8,13 @@ since the build (see :func:`max_endpoint_displacement`).
 
 The build (:func:`build_half_list`) works on a copy of the agents sorted by
 bin (so that the candidates of an agent are a few contiguous runs of memory),
-with bins of half the largest centre distance a listed pair can have and a
-5x5x5 stencil of bins (1.7 times fewer candidates than 3x3x3 bins of the full
-distance).  Candidates are screened by the overlap of the segments' bounding
-boxes grown by ``r + skin/2`` (necessary for a listed pair, six comparisons)
-before the exact segment distance.  One pass finds the pairs, each agent
+with bins of a third of the largest centre distance a listed pair can have
+and a 7x7x7 stencil of bins (2.1 times fewer candidates than 3x3x3 bins of
+the full distance; measured faster than a 5x5x5 stencil, and insensitive to
+the agents' numbering).  Candidates are screened by the overlap of the
+segments' bounding boxes grown by ``r + skin/2`` (necessary for a listed
+pair; float32, six comparisons in one branch) before the exact segment
+distance.  One pass finds the pairs, each agent
 writing into its own slots (race-free in parallel); a serial pass turns them
 into the CSR list in the original atom order, each row sorted, so the list
 is canonical: the same for any binning, thread count or agent order.
