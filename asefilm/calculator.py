@@ -194,8 +194,11 @@ class BiofilmCalculator(Calculator):
                              f"(species {CELL})")
 
     def calculate(self, atoms=None, properties=("energy",), system_changes=all_changes):
-        super().calculate(atoms, properties, system_changes)
-        atoms = self.atoms
+        if atoms is None:
+            atoms = self.atoms
+        # ASE's base class keeps a full copy of the Atoms; a snapshot of what
+        # check_state compares is enough and costs less per step
+        self.atoms = _snapshot(atoms)
         n = len(atoms)
         p = self.params
         structural = self._nl is None or any(
@@ -303,6 +306,17 @@ class BiofilmCalculator(Calculator):
     def agent_volumes(atoms) -> np.ndarray:
         """Volume of each agent (um^3): spherocylinders, spheres for L = 0."""
         return cell_volumes(atoms.arrays["length"], atoms.arrays["radius"])
+
+
+def _snapshot(atoms):
+    """An Atoms holding what :meth:`BiofilmCalculator.check_state` compares."""
+    from ase import Atoms
+    snap = Atoms(numbers=atoms.numbers, positions=atoms.positions, cell=atoms.cell,
+                 pbc=atoms.pbc)
+    for name in WATCHED_ARRAYS:
+        if name in atoms.arrays:
+            snap.new_array(name, atoms.arrays[name].copy())
+    return snap
 
 
 def _gel_stiffness(gel) -> np.ndarray:

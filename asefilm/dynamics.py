@@ -249,18 +249,25 @@ class OverdampedDynamics(MolecularDynamics):
         calc = atoms.calc
         p = self.params
         F = calc.get_property("forces", atoms)
-        M = calc.get_property("torques", atoms)
+        # torques and stiffness come from the same calculation as the forces
+        M = calc.results["torques"].copy()
+        K = calc.results["stiffness"]
         species = atoms.arrays["species"]
         if self.noise:
             cells = species == CELL
             nc = int(cells.sum())
-            F[cells] += self.rng.normal(0.0, p.force_noise_amplitude, (nc, 3))
-            M[cells] += self.rng.normal(0.0, p.torque_noise_amplitude, (nc, 3))
+            z = self.rng.standard_normal((2, nc, 3))
+            if nc == len(atoms):
+                F += p.force_noise_amplitude * z[0]
+                M += p.torque_noise_amplitude * z[1]
+            else:
+                F[cells] += p.force_noise_amplitude * z[0]
+                M[cells] += p.torque_noise_amplitude * z[1]
         v, w = self.velocities(F, M)
         L = atoms.arrays["length"]
         speed = step_displacements(len(v), v, w, L, 1.0)
         if self.adaptive:
-            dt = self.stable_timestep(speed)
+            dt = self.stable_timestep(speed, K)
         else:
             dt = self.dt
         if self._t_stop is not None:
@@ -282,11 +289,12 @@ class OverdampedDynamics(MolecularDynamics):
         atoms.info["time"] = self.time
         atoms.info["step"] = self.nsteps + 1
 
-    def stable_timestep(self, speed=None):
+    def stable_timestep(self, speed=None, stiffness=None):
         """The adaptive step (s), see the class docstring; ``speed`` (N,) um/s
-        is the fastest point of each agent."""
+        is the fastest point of each agent, ``stiffness`` (N,) pN/um the
+        calculator's (computed if omitted)."""
         atoms = self.atoms
-        K = atoms.calc.get_property("stiffness", atoms)
+        K = atoms.calc.get_property("stiffness", atoms) if stiffness is None else stiffness
         if not len(K):
             return self.dt
         L = atoms.arrays["length"]
