@@ -8,7 +8,7 @@ import numpy as np
 from asefilm import H5MDWriter, OverdampedDynamics, write_extxyz
 
 
-def parser(description, cells=100, gel_extent=24.0, speedup=1e4):
+def parser(description, cells=60, gel_extent=16.0, speedup=1e3):
     ap = argparse.ArgumentParser(description=description,
                                  formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     ap.add_argument("--cells", type=int, default=cells, help="stop at this many cells")

@@ -1,6 +1,6 @@
 """G-I: grow a biofilm embedded in a soft (300 Pa) and a stiff (30 kPa) gel.
 
-    python examples/grow_embedded.py --cells 100
+    python examples/grow_embedded.py --cells 60
 
 Writes runs/embedded-<E>Pa.h5 (H5MD) and runs/embedded-<E>Pa-final.xyz
 (extended XYZ for OVITO); analyse with ``asefilm analyze runs/embedded-300Pa.h5

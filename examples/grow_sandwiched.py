@@ -1,6 +1,6 @@
 """G-II: grow a biofilm between glass and a soft (300 Pa) and a stiff (30 kPa) gel.
 
-    python examples/grow_sandwiched.py --cells 100
+    python examples/grow_sandwiched.py --cells 60
 
 Writes runs/sandwiched-<E>Pa.h5 and runs/sandwiched-<E>Pa-final.xyz; analyse
 with ``asefilm analyze runs/sandwiched-300Pa.h5 --output DIR --substrate``.
@@ -12,7 +12,7 @@ from asefilm import scenes
 
 def main():
     ap = parser(__doc__.splitlines()[0])
-    ap.add_argument("--height", type=float, default=14.0, help="gel height above the glass (um)")
+    ap.add_argument("--height", type=float, default=10.0, help="gel height above the glass (um)")
     args = ap.parse_args()
     for E in (300.0, 3.0e4):
         atoms = scenes.sandwiched(seed=args.seed, E_gel=E,

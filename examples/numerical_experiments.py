@@ -1,7 +1,7 @@
 """The paper's numerical experiments on G-II biofilms, small: adhesion knock-outs,
 a soft gel cylinder, and lateral biaxial compression of the gel.
 
-    python examples/numerical_experiments.py --cells 150
+    python examples/numerical_experiments.py --cells 30
 
 Each run writes runs/<name>.h5.
 """
@@ -11,8 +11,8 @@ from asefilm import scenes
 
 
 def main():
-    ap = parser(__doc__.splitlines()[0], cells=150)
-    ap.add_argument("--height", type=float, default=14.0)
+    ap = parser(__doc__.splitlines()[0], cells=30)
+    ap.add_argument("--height", type=float, default=10.0)
     ap.add_argument("--compress-at", type=float, default=4.0,
                     help="growth time (h) of the lateral compression (paper: ~11 h at 4500 cells)")
     args = ap.parse_args()
