@@ -1,0 +1,609 @@
+r"""Integration schemes for the overdamped biofilm model.
+
+The mechanics of a growing biofilm is quasi-static: a soft-shell contact
+relaxes in ``eta0/k ~ 6e-3 s``, a hard-core contact in ``~6e-5 s``, a cell
+doubles in 2700 s (DESIGN.md, "Time scales").  Three schemes integrate the
+same equation of motion (that of :class:`asefilm.dynamics.OverdampedDynamics`)::
+
+    Z(q) dq/dt = -grad E(q) + f_nc,    q = (centres, rotation vectors; gel centres)
+
+with ``Z`` the friction matrix (ambient drag times ``c = growth_speedup``,
+plus the 6x6 substrate friction of cells touching the substrate; gel drag
+times ``c_gel``), ``-grad E`` the calculator's forces and torques and
+``f_nc`` the random force and moment, drawn once per step (the paper's
+symmetry-breaking noise: a force held over a step, not a Wiener increment).
+
+=====================  =======  ======================================  =====================
+scheme                 order    stability                               step
+=====================  =======  ======================================  =====================
+:class:`EulerDynamics`  1       ``dt lambda_max < 2``                    fixed ``timestep``
+:class:`HeunDynamics`   2       ``dt lambda_max < 2``                    error-controlled
+:class:`ImplicitDynamics` 1     any ``dt`` (A-stable, energy decreasing) fixed ``timestep``
+=====================  =======  ======================================  =====================
+
+``lambda_max`` is the largest eigenvalue of ``Z^-1 Hess E``, about
+``2 k (1 + 3/L)/(c eta0)`` for a cell in a contact of stiffness ``k``.
+Growth and division (``dyn.growth``) and ``dyn.callbacks`` act after the
+mechanical update of every step in every scheme; directors are rotated
+exactly (Rodrigues) and stay unit.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .agents import CELL, GEL
+from .dynamics import OverdampedDynamics, SimulationUnstable
+from .kernels.integrate import advance, step_displacements
+
+__all__ = ["EulerDynamics", "HeunDynamics", "ImplicitDynamics", "ImplicitSolveError"]
+
+
+class ImplicitSolveError(SimulationUnstable):
+    """The minimisation of an implicit step did not converge."""
+
+
+def _rotate(u, theta):
+    """Directors ``u`` (n, 3) rotated by rotation vectors ``theta`` (n, 3), exactly."""
+    u = np.array(u, dtype=float, order="C")
+    n = len(u)
+    if n:
+        advance(n, np.zeros((n, 3)), u, np.zeros((n, 3)), np.ascontiguousarray(theta), 1.0)
+    return u
+
+
+def _left_jacobian_T(theta, m):
+    """``J_l(theta)^T m`` for rotation vectors ``theta`` (n, 3) and vectors ``m`` (n, 3).
+
+    ``R(theta + d theta) = exp([J_l(theta) d theta]_x) R(theta)``, so the
+    gradient of ``E(R(theta) u)`` with respect to ``theta`` is
+    ``-J_l(theta)^T M`` with ``M`` the torque at the rotated state.
+    ``J_l^T = I - b [theta]_x + c [theta]_x^2``, ``b = (1 - cos a)/a^2``,
+    ``c = (a - sin a)/a^3``, ``a = |theta|``.
+    """
+    a2 = np.einsum("ij,ij->i", theta, theta)
+    a = np.sqrt(a2)
+    small = a < 1e-4
+    safe = np.where(small, 1.0, a)
+    b = np.where(small, 0.5 - a2 / 24.0, (1.0 - np.cos(safe)) / safe**2)
+    c = np.where(small, 1.0 / 6.0 - a2 / 120.0, (safe - np.sin(safe)) / safe**3)
+    txm = np.cross(theta, m)
+    return m - b[:, None] * txm + c[:, None] * np.cross(theta, txm)
+
+
+def _lbfgs(fun, y, gtol, maxiter, m=10):
+    """Minimise ``fun`` from ``y`` by L-BFGS with a backtracking Armijo line search.
+
+    ``fun(y) -> (f, g, res)``; stops as soon as ``res <= gtol`` (the caller's
+    residual) or after ``maxiter`` iterations.  Returns ``(y, res, iterations)``
+    of the best point.
+    """
+    f, g, res = fun(y)
+    S, Y, rho = [], [], []
+    nit = 0
+    while res > gtol and nit < maxiter:
+        # two-loop recursion
+        d = -g
+        alphas = []
+        for s_, y_, r_ in zip(reversed(S), reversed(Y), reversed(rho)):
+            a = r_ * (s_ @ d)
+            alphas.append(a)
+            d = d - a * y_
+        if S:
+            d = d * (S[-1] @ Y[-1]) / (Y[-1] @ Y[-1])
+        for (s_, y_, r_), a in zip(zip(S, Y, rho), reversed(alphas)):
+            b = r_ * (y_ @ d)
+            d = d + (a - b) * s_
+        slope = g @ d
+        if not slope < 0:  # not a descent direction: restart from the gradient
+            S, Y, rho = [], [], []
+            d = -g
+            slope = g @ d
+        t = 1.0
+        for _ in range(40):
+            y1 = y + t * d
+            f1, g1, res1 = fun(y1)
+            if f1 <= f + 1e-4 * t * slope or res1 <= gtol:
+                break
+            t *= 0.5
+        else:
+            break  # no decrease within round-off
+        sk = y1 - y
+        yk = g1 - g
+        sy = sk @ yk
+        if sy > 1e-300:
+            S.append(sk)
+            Y.append(yk)
+            rho.append(1.0 / sy)
+            if len(S) > m:
+                S.pop(0)
+                Y.pop(0)
+                rho.pop(0)
+        y, f, g, res = y1, f1, g1, res1
+        nit += 1
+    return y, res, nit
+
+
+class EulerDynamics(OverdampedDynamics):
+    r"""Explicit Euler-Maruyama at a fixed step.
+
+    ``q_{n+1} = q_n + dt Z(q_n)^-1 (F(q_n) + f_nc)``, directors rotated by
+    ``omega dt`` exactly.  First order in ``dt``; stable for
+    ``dt lambda_max < 2`` (see the module docstring); a step that moves a
+    point farther than ``max_displacement`` stops the run with
+    :class:`~asefilm.dynamics.SimulationUnstable`.  This is
+    :class:`~asefilm.dynamics.OverdampedDynamics` with ``adaptive=False``.
+
+    Parameters
+    ----------
+    atoms : ase.Atoms
+        Agents with a :class:`~asefilm.calculator.BiofilmCalculator`.
+    timestep : float, s
+        The step, in growth time.
+    seed, growth, growth_speedup, gel_speedup, noise, max_displacement, trajectory
+        As for :class:`~asefilm.dynamics.OverdampedDynamics`.
+
+    Examples
+    --------
+    >>> from asefilm import scenes
+    >>> from asefilm.integrators import EulerDynamics
+    >>> atoms = scenes.free_growth(seed=1)
+    >>> dyn = EulerDynamics(atoms, timestep=0.5, seed=1, growth_speedup=100)
+    >>> dyn.run(4)
+    True
+    >>> round(dyn.get_time(), 6)
+    2.0
+    """
+
+    def __init__(self, atoms, timestep, *, seed=0, growth=True, growth_speedup=1.0,
+                 gel_speedup="auto", noise=True, max_displacement=None, trajectory=None):
+        super().__init__(atoms, timestep, seed=seed, growth=growth,
+                         growth_speedup=growth_speedup, gel_speedup=gel_speedup, noise=noise,
+                         adaptive=False, max_displacement=max_displacement,
+                         trajectory=trajectory)
+
+    def todict(self):
+        d = super().todict()
+        d["type"] = "euler-dynamics"
+        return d
+
+
+class _Scheme(OverdampedDynamics):
+    """Shared pieces of the schemes below: noise, state, the end of a step."""
+
+    def _noise(self):
+        atoms = self.atoms
+        n = len(atoms)
+        xf = np.zeros((n, 3))
+        xm = np.zeros((n, 3))
+        if self.noise:
+            p = self.params
+            cells = atoms.arrays["species"] == CELL
+            nc = int(cells.sum())
+            xf[cells] = self.rng.normal(0.0, p.force_noise_amplitude, (nc, 3))
+            xm[cells] = self.rng.normal(0.0, p.torque_noise_amplitude, (nc, 3))
+        return xf, xm
+
+    def _set_state(self, x, u):
+        self.atoms.positions = x
+        self.atoms.arrays["director"] = u
+
+    def _finish_step(self, v, w, dt):
+        atoms = self.atoms
+        atoms.set_velocities(v)
+        atoms.arrays["angular_velocity"] = w
+        if self.growth is not None:
+            self.ndivisions += self.growth(atoms, self.time, dt)
+        for cb in self.callbacks:
+            cb(self, self.time, dt)
+        self.time += dt
+        self.last_dt = dt
+        atoms.info["time"] = self.time
+        atoms.info["step"] = self.nsteps + 1
+
+    def _clip_to_stop(self, dt):
+        if self._t_stop is not None:
+            dt = min(dt, self._t_stop - self.time)
+        return dt
+
+    def _lever(self):
+        """Distance (um) from the centre to the farthest point of each agent, ``L/2 + R``."""
+        return 0.5 * self.atoms.arrays["length"] + self.atoms.arrays["radius"]
+
+
+class HeunDynamics(_Scheme):
+    r"""Explicit Heun (trapezoidal predictor-corrector) with an embedded Euler
+    error estimate and an adaptive step.
+
+    With ``V(q) = Z(q)^-1 (F(q) + f_nc)`` (``f_nc`` held over the step)::
+
+        q* = q_n + dt V(q_n)                     (Euler, order 1)
+        q_{n+1} = q_n + dt (V(q_n) + V(q*)) / 2  (Heun, order 2)
+
+    directors rotated exactly by the averaged angular velocity (second order
+    on the sphere).  The local error of the Euler step is estimated per agent
+    by the displacement of its farthest point, ``e_i = dt/2 (|dv_i| +
+    (L_i/2 + R) |domega_i|)`` with ``dv, domega`` the differences of the two
+    stages, and weighed by ``tol_i = atol + rtol d_i``, ``d_i`` the
+    displacement of that point over the step.  A step is accepted when
+    ``err = max_i e_i/tol_i <= 1`` and is otherwise retried with
+    ``dt max(0.2, 0.9 err^(-1/2))``.  The next step follows the PI controller
+    ``dt 0.9 err_n^(-0.35) err_{n-1}^(0.2)`` (Gustafsson), clipped to a
+    factor in [0.2, 5], to ``[min_timestep, timestep]`` and so that no point
+    moves farther than ``max_displacement``.  The error estimate is that of
+    the first-order solution while the second-order one is kept (local
+    extrapolation).  Stability: ``dt lambda_max < 2`` as for Euler
+    (``|1 + z + z^2/2| <= 1`` on the negative real axis); the controller keeps
+    the step there, since a growing stiff mode makes the two stages differ.
+    Two force evaluations per attempt.
+
+    Parameters
+    ----------
+    atoms : ase.Atoms
+        Agents with a :class:`~asefilm.calculator.BiofilmCalculator`.
+    timestep : float, s
+        Largest step.
+    atol : float, um
+        Absolute tolerance of the local error (displacement of a point).
+    rtol : float
+        Relative tolerance, per agent, on the displacement of its farthest point.
+    adaptive : bool
+        False: fixed step ``timestep`` (for convergence studies); the error
+        estimate is still recorded in ``last_error``.
+    min_timestep : float, s
+        A step below this with the error above tolerance stops the run with
+        :class:`~asefilm.dynamics.SimulationUnstable` (default ``1e-6 timestep``).
+    seed, growth, growth_speedup, gel_speedup, noise, max_displacement, trajectory
+        As for :class:`~asefilm.dynamics.OverdampedDynamics`.
+
+    Attributes
+    ----------
+    last_error : float
+        Scaled error ``err`` of the last accepted step.
+    nrejected : int
+        Rejected attempts so far.
+    nevaluations : int
+        Force evaluations so far.
+
+    Examples
+    --------
+    >>> from asefilm import scenes
+    >>> from asefilm.integrators import HeunDynamics
+    >>> atoms = scenes.free_growth(seed=1)
+    >>> dyn = HeunDynamics(atoms, timestep=5.0, seed=1, growth_speedup=100)
+    >>> dyn.run_until(time=20.0)
+    'time'
+    """
+
+    def __init__(self, atoms, timestep, *, atol=1e-4, rtol=1e-2, seed=0, growth=True,
+                 growth_speedup=1.0, gel_speedup="auto", noise=True, adaptive=True,
+                 min_timestep=None, max_displacement=None, trajectory=None):
+        atol = float(atol)
+        rtol = float(rtol)
+        if not (math.isfinite(atol) and atol > 0):
+            raise ValueError(f"atol must be a positive finite length in um, got {atol!r}")
+        if not (math.isfinite(rtol) and rtol >= 0):
+            raise ValueError(f"rtol must be a finite number >= 0, got {rtol!r}")
+        super().__init__(atoms, timestep, seed=seed, growth=growth,
+                         growth_speedup=growth_speedup, gel_speedup=gel_speedup, noise=noise,
+                         adaptive=adaptive, min_timestep=min_timestep,
+                         max_displacement=max_displacement, trajectory=trajectory)
+        self.atol = atol
+        self.rtol = rtol
+        self.last_error = 0.0
+        self.nrejected = 0
+        self.nevaluations = 0
+        self._h = None
+        self._err_prev = 1.0
+
+    def todict(self):
+        d = super().todict()
+        d.update(type="heun-dynamics", atol=self.atol, rtol=self.rtol)
+        return d
+
+    def _stage(self, xf, xm):
+        calc = self.atoms.calc
+        F = calc.get_property("forces", self.atoms)
+        M = calc.get_property("torques", self.atoms)
+        self.nevaluations += 1
+        return F, M, self.velocities(F + xf, M + xm)
+
+    def step(self):
+        atoms = self.atoms
+        n = len(atoms)
+        xf, xm = self._noise()
+        F0, M0, (v0, w0) = self._stage(xf, xm)
+        lever = self._lever()
+        speed0 = step_displacements(n, v0, w0, 2.0 * lever, 1.0)
+        smax = float(speed0.max()) if n else 0.0
+        if not self.adaptive:
+            h = self.dt
+        else:
+            h = self._h if self._h is not None else self.stable_timestep(speed0)
+            h = min(max(h, self.min_timestep), self.dt)
+            if smax > 0 and math.isfinite(smax):
+                h = min(h, self.max_displacement / smax)
+        h = self._clip_to_stop(h)
+        x0 = atoms.positions.copy()
+        u0 = atoms.arrays["director"].copy()
+        while True:
+            x1 = x0 + h * v0
+            u1 = _rotate(u0, h * w0)
+            self._set_state(x1, u1)
+            F1, M1, (v1, w1) = self._stage(xf, xm)
+            e = 0.5 * h * (np.linalg.norm(v1 - v0, axis=1)
+                           + lever * np.linalg.norm(w1 - w0, axis=1))
+            vh = 0.5 * (v0 + v1)
+            wh = 0.5 * (w0 + w1)
+            d = h * (np.linalg.norm(vh, axis=1) + lever * np.linalg.norm(wh, axis=1))
+            err = float(np.max(e / (self.atol + self.rtol * d))) if n else 0.0
+            if not math.isfinite(err):
+                self._set_state(x0, u0)
+                self._check(F1, M1, np.full(n, np.inf), h)
+            if not self.adaptive or err <= 1.0:
+                break
+            self.nrejected += 1
+            if h <= self.min_timestep * (1 + 1e-12):
+                self._set_state(x0, u0)
+                raise SimulationUnstable(
+                    f"step {self.nsteps} (t = {self.time:.6g} s): the local error "
+                    f"{err:.3g} x tolerance persists at min_timestep = {self.min_timestep:.3g} s "
+                    f"(atol = {self.atol:.3g} um, rtol = {self.rtol:.3g}); agent "
+                    f"{int(np.argmax(e))} moves fastest. Raise growth_speedup or the "
+                    "tolerances, or lower min_timestep.")
+            h = max(self.min_timestep, h * max(0.2, 0.9 * err ** -0.5))
+        speed = step_displacements(n, vh, wh, 2.0 * lever, 1.0)
+        self._check(F1, M1, speed, h)
+        self._set_state(x0 + h * vh, _rotate(u0, h * wh))
+        self.last_error = err
+        if self.adaptive:
+            en = max(err, 1e-10)
+            fac = 0.9 * en ** -0.35 * self._err_prev ** 0.2
+            self._h = min(self.dt, max(self.min_timestep, h * min(5.0, max(0.2, fac))))
+            self._err_prev = en
+        self._finish_step(vh, wh, h)
+
+
+class ImplicitDynamics(_Scheme):
+    r"""Backward Euler (implicit, quasi-static) step by energy minimisation.
+
+    For ``Z dq/dt = -grad E(q) + f_nc`` the backward Euler step
+    ``Z (q_{n+1} - q_n)/dt = -grad E(q_{n+1}) + f_nc`` is the stationary
+    point of::
+
+        Phi(dq) = E(q_n + dq) + dq^T Z dq / (2 dt) - f_nc . dq
+
+    over ``dq = (dx_i for every movable agent, theta_i for every cell)``.
+    ``Z`` is the friction matrix at ``q_n`` (ambient drag ``c eta0`` and
+    ``c eta0 L^3/12`` per axis, plus ``c`` times the 6x6 substrate friction of
+    a cell touching the substrate; gel ``c_gel eta_gel``; anchored gel is
+    fixed), so the step is linearly implicit in the friction, which keeps it
+    first order.  Rotations: each cell's director is ``u = R(theta) u_n``
+    with ``theta`` a rotation vector about the current director, so
+    ``theta = 0`` is the start and the parametrisation is regular for the
+    small angles of a step; ``R`` is applied exactly (Rodrigues) and the
+    gradient of ``E`` with respect to ``theta`` is ``-J_l(theta)^T M``
+    (``J_l`` the left Jacobian of SO(3), ``M`` the calculator's torque at the
+    rotated state); the spin component along ``u_n`` carries the drag only.
+    ``Phi`` is minimised by L-BFGS (:func:`_lbfgs`: ten pairs, backtracking
+    Armijo line search, every iterate lowers ``Phi``) in variables scaled by
+    ``sqrt(diag(Z)/dt)``, in which the Hessian is ``I + (stiffness)`` and
+    the first trial step of length one never overshoots a free direction,
+    starting from ``dq = 0``.  Convergence: the residual
+    of the step equations, ``r = Z dq/dt - F - f_nc`` per agent, satisfies
+    ``max_i |r_i| <= ftol`` pN for forces and ``|r_i^rot| <= ftol (L_i/2 + R)``
+    for torques (a force ``ftol`` at the tip).  A solve that does not converge
+    in ``maxiter`` iterations, or whose step moves a point farther than
+    ``max_displacement``, is retried with half the step; below
+    ``min_timestep`` the run stops with :class:`ImplicitSolveError`.
+    Growth and division act after the solve.
+
+    Order 1; A-stable: any ``dt`` is stable and, as
+    ``Phi(dq_{n+1}) <= Phi(0)``, the energy never increases without growth
+    and noise.  The step is limited by accuracy (cells follow the growth
+    with a lag of order ``dt``), not by the contact stiffness.
+
+    Parameters
+    ----------
+    atoms : ase.Atoms
+        Agents with a :class:`~asefilm.calculator.BiofilmCalculator`.
+    timestep : float, s
+        The step, in growth time.
+    ftol : float, pN
+        Convergence threshold on the residual force (above).
+    maxiter : int
+        L-BFGS iterations per solve.
+    min_timestep : float, s
+        Default ``1e-6 timestep``.
+    max_displacement : float, um
+        Largest move of a point in one step before the step is halved;
+        default ``R - Rc``, the soft shell.
+    seed, growth, growth_speedup, gel_speedup, noise, trajectory
+        As for :class:`~asefilm.dynamics.OverdampedDynamics`.
+
+    Attributes
+    ----------
+    niterations, nevaluations : int
+        L-BFGS iterations and energy-force evaluations so far.
+    last_residual : float, pN
+        Largest residual of the last solve.
+
+    Examples
+    --------
+    >>> from asefilm import scenes
+    >>> from asefilm.integrators import ImplicitDynamics
+    >>> atoms = scenes.free_growth(seed=1)
+    >>> dyn = ImplicitDynamics(atoms, timestep=20.0, seed=1)
+    >>> dyn.run(3)
+    True
+    >>> round(dyn.get_time(), 6)
+    60.0
+    """
+
+    def __init__(self, atoms, timestep, *, ftol=1e-5, maxiter=500, seed=0, growth=True,
+                 growth_speedup=1.0, gel_speedup="auto", noise=True, min_timestep=None,
+                 max_displacement=None, trajectory=None):
+        ftol = float(ftol)
+        if not (math.isfinite(ftol) and ftol > 0):
+            raise ValueError(f"ftol must be a positive finite force in pN, got {ftol!r}")
+        maxiter = int(maxiter)
+        if maxiter < 1:
+            raise ValueError(f"maxiter must be an integer >= 1, got {maxiter!r}")
+        p = atoms.calc.params if atoms.calc is not None and hasattr(atoms.calc, "params") \
+            else None
+        if max_displacement is None and p is not None:
+            max_displacement = p.shell
+        super().__init__(atoms, timestep, seed=seed, growth=growth,
+                         growth_speedup=growth_speedup, gel_speedup=gel_speedup, noise=noise,
+                         adaptive=False, min_timestep=min_timestep,
+                         max_displacement=max_displacement, trajectory=trajectory)
+        self.ftol = ftol
+        self.maxiter = maxiter
+        self.niterations = 0
+        self.nevaluations = 0
+        self.last_residual = 0.0
+
+    def todict(self):
+        d = super().todict()
+        d.update(type="implicit-dynamics", ftol=self.ftol, maxiter=self.maxiter)
+        return d
+
+    # ------------------------------------------------------------------
+    def _system(self, dt, xf, xm):
+        """Degrees of freedom, friction matrix and non-conservative forces of a step."""
+        import scipy.sparse as sp
+        atoms = self.atoms
+        p = self.params
+        c = self.growth_speedup
+        species = atoms.arrays["species"]
+        L = atoms.arrays["length"]
+        n = len(atoms)
+        gel = species == GEL
+        movable = ~(gel & atoms.arrays["anchored"]) if gel.any() else np.ones(n, bool)
+        imov = np.flatnonzero(movable)
+        irot = np.flatnonzero((species == CELL) & (L > 1e-6))
+        nt = 3 * len(imov)
+        ndof = nt + 3 * len(irot)
+        tpos = np.full(n, -1)
+        tpos[imov] = np.arange(len(imov))
+        rpos = np.full(n, -1)
+        rpos[irot] = np.arange(len(irot))
+        zt = np.where(species[imov] == CELL, c * p.eta0, self.gel_speedup * self.eta_gel)
+        zr = c * p.eta0 * L[irot] ** 3 / 12.0
+        diag = np.concatenate([np.repeat(zt, 3), np.repeat(zr, 3)])
+        rows = [np.arange(ndof)]
+        cols = [np.arange(ndof)]
+        vals = [diag]
+        if "cell_substrate" in atoms.calc.terms:
+            cells = np.flatnonzero(species == CELL)
+            if len(cells):
+                Z = self._friction(cells)
+                touch = np.abs(Z).reshape(len(cells), -1).max(axis=1) > 0
+                for k in np.flatnonzero(touch):
+                    i = cells[k]
+                    dofs = 3 * tpos[i] + np.arange(3)
+                    block = c * Z[k]
+                    if rpos[i] >= 0:
+                        dofs = np.concatenate([dofs, nt + 3 * rpos[i] + np.arange(3)])
+                    else:
+                        block = block[:3, :3]
+                    m = len(dofs)
+                    rows.append(np.repeat(dofs, m))
+                    cols.append(np.tile(dofs, m))
+                    vals.append(block.ravel())
+        if len(vals) == 1:  # no substrate contact: Z is diagonal
+            A = None
+        else:
+            A = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows),
+                                                      np.concatenate(cols))), shape=(ndof, ndof))
+        u = atoms.arrays["director"][irot]
+        mperp = xm[irot] - np.einsum("ij,ij->i", xm[irot], u)[:, None] * u
+        fnc = np.concatenate([xf[imov].ravel(), mperp.ravel()])
+        lever = self._lever()[irot]
+        return dict(imov=imov, irot=irot, nt=nt, A=A, diag=diag if A is None else A.diagonal(),
+                    fnc=fnc, dt=dt,
+                    lever=lever)
+
+    def _objective(self, q, sysd, x0, u0, E0):
+        """``Phi(q)`` (pN um), its gradient (pN, pN um) and the residual norm (pN)."""
+        atoms = self.atoms
+        calc = atoms.calc
+        imov, irot, nt, A, dt = sysd["imov"], sysd["irot"], sysd["nt"], sysd["A"], sysd["dt"]
+        qt = q[:nt].reshape(-1, 3)
+        qr = q[nt:].reshape(-1, 3)
+        x = x0.copy()
+        x[imov] += qt
+        u = u0.copy()
+        u[irot] = _rotate(u0[irot], qr)
+        self._set_state(x, u)
+        E = calc.get_property("energy", atoms)
+        F = calc.get_property("forces", atoms)
+        M = calc.get_property("torques", atoms)
+        self.nevaluations += 1
+        Aq = sysd["diag"] * q if A is None else A @ q
+        phi = (E - E0) + 0.5 * float(q @ Aq) / dt - float(sysd["fnc"] @ q)
+        g = Aq / dt - sysd["fnc"]
+        g[:nt] -= F[imov].ravel()
+        g[nt:] -= _left_jacobian_T(qr, M[irot]).ravel()
+        rt = np.linalg.norm(g[:nt].reshape(-1, 3), axis=1)
+        rr = np.linalg.norm(g[nt:].reshape(-1, 3), axis=1) / sysd["lever"]
+        res = max(rt.max() if len(rt) else 0.0, rr.max() if len(rr) else 0.0)
+        return phi, g, res
+
+    def _solve(self, dt, xf, xm, x0, u0, E0):
+        """Minimise Phi; returns (dq, residual, converged, system)."""
+        sysd = self._system(dt, xf, xm)
+        s = np.sqrt(sysd["diag"] / dt)
+
+        def fun(y):
+            q = y / s
+            phi, g, res = self._objective(q, sysd, x0, u0, E0)
+            return phi, g / s, res
+
+        y, res, nit = _lbfgs(fun, np.zeros(len(s)), self.ftol, self.maxiter)
+        self.niterations += nit
+        return y / s, res, res <= self.ftol, sysd
+
+    def step(self):
+        atoms = self.atoms
+        calc = atoms.calc
+        xf, xm = self._noise()
+        x0 = atoms.positions.copy()
+        u0 = atoms.arrays["director"].copy()
+        E0 = calc.get_property("energy", atoms)
+        dt = self._clip_to_stop(self.dt)
+        while True:
+            q, res, ok, sysd = self._solve(dt, xf, xm, x0, u0, E0)
+            nt = sysd["nt"]
+            qt = q[:nt].reshape(-1, 3)
+            qr = q[nt:].reshape(-1, 3)
+            move = np.zeros(len(atoms))
+            move[sysd["imov"]] = np.linalg.norm(qt, axis=1)
+            move[sysd["irot"]] += sysd["lever"] * np.linalg.norm(qr, axis=1)
+            dmax = float(move.max()) if len(move) else 0.0
+            if ok and dmax <= self.max_displacement:
+                break
+            if 0.5 * dt < self.min_timestep:
+                self._set_state(x0, u0)
+                why = (f"the largest residual is {res:.3g} pN > ftol = {self.ftol:.3g} pN "
+                       f"after {self.maxiter} iterations" if not ok else
+                       f"a point moves {dmax:.3g} um > max_displacement = "
+                       f"{self.max_displacement:.3g} um")
+                raise ImplicitSolveError(
+                    f"step {self.nsteps} (t = {self.time:.6g} s): the implicit solve failed at "
+                    f"dt = {dt:.3g} s, the smallest step allowed (min_timestep = "
+                    f"{self.min_timestep:.3g} s): {why}. Raise maxiter or ftol, or lower "
+                    "min_timestep.")
+            dt *= 0.5
+        x = x0.copy()
+        x[sysd["imov"]] += qt
+        u = u0.copy()
+        u[sysd["irot"]] = _rotate(u0[sysd["irot"]], qr)
+        self._set_state(x, u)
+        v = np.zeros_like(x)
+        w = np.zeros_like(x)
+        v[sysd["imov"]] = qt / dt
+        w[sysd["irot"]] = qr / dt
+        self.last_residual = res
+        self._finish_step(v, w, dt)

@@ -1,0 +1,277 @@
+"""Integration schemes: order of accuracy, energy decrease, agreement, contracts."""
+import math
+
+import numpy as np
+import pytest
+from ase.calculators.calculator import all_changes
+
+from asefilm import BiofilmCalculator, Growth, OverdampedDynamics, Parameters, make_cells
+from asefilm.dynamics import SimulationUnstable
+from asefilm.integrators import (EulerDynamics, HeunDynamics, ImplicitDynamics,
+                                 _left_jacobian_T, _rotate)
+
+P = Parameters()
+ETA = P.eta0
+
+
+class TrapCalculator(BiofilmCalculator):
+    """Cell-cell contacts plus a harmonic trap ``k/2 |x|^2`` on every centre and
+    an aligning field ``-kappa u . a`` on every director (exact derivatives)."""
+
+    def __init__(self, k=1.0, kappa=0.0, axis=(1.0, 0.0, 0.0), contacts=True):
+        super().__init__(P, terms=("cell_cell",) if contacts else ())
+        self.k = k
+        self.kappa = kappa
+        self.axis = np.asarray(axis, float)
+
+    def calculate(self, atoms=None, properties=("energy",), system_changes=all_changes):
+        super().calculate(atoms, properties, system_changes)
+        x = self.atoms.positions
+        u = self.atoms.arrays["director"]
+        e = 0.5 * self.k * (x**2).sum(1) - self.kappa * u @ self.axis
+        r = self.results
+        r["energies"] = r["energies"] + e
+        r["energy"] = r["free_energy"] = float(r["energies"].sum())
+        r["forces"] = r["forces"] - self.k * x
+        r["torques"] = r["torques"] + self.kappa * np.cross(u, self.axis)
+        r["stiffness"] = r["stiffness"] + self.k + self.kappa
+
+
+def one_cell(k=1.0, kappa=0.5, phi0=1.0, x0=(1.0, -0.5, 0.3), L=2.0):
+    atoms = make_cells([x0], [(math.cos(phi0), math.sin(phi0), 0.0)], [L], P)
+    atoms.calc = TrapCalculator(k=k, kappa=kappa, contacts=False)
+    return atoms
+
+
+def exact(t, k=1.0, kappa=0.5, phi0=1.0, x0=(1.0, -0.5, 0.3), L=2.0):
+    """Z dx/dt = -k x; zeta_r dphi/dt = -kappa sin(phi): tan(phi/2) decays exponentially."""
+    x = np.asarray(x0) * math.exp(-k * t / ETA)
+    zr = ETA * L**3 / 12.0
+    phi = 2.0 * math.atan(math.tan(phi0 / 2) * math.exp(-kappa * t / zr))
+    return x, phi
+
+
+SCHEMES = {
+    "euler": lambda a, dt: EulerDynamics(a, dt, growth=False, noise=False,
+                                         max_displacement=10.0),
+    "heun": lambda a, dt: HeunDynamics(a, dt, growth=False, noise=False, adaptive=False,
+                                       max_displacement=10.0),
+    "implicit": lambda a, dt: ImplicitDynamics(a, dt, growth=False, noise=False, ftol=1e-13,
+                                               max_displacement=10.0),
+}
+
+
+def trap_error(name, dt, T=2.0):
+    atoms = one_cell()
+    dyn = SCHEMES[name](atoms, dt)
+    dyn.run(int(round(T / dt)))
+    x, phi = exact(T)
+    u = atoms.arrays["director"][0]
+    return (np.linalg.norm(atoms.positions[0] - x),
+            abs(math.atan2(u[1], u[0]) - phi))
+
+
+@pytest.mark.parametrize("name,order", [("euler", 1), ("heun", 2), ("implicit", 1)])
+def test_order_of_accuracy_in_a_trap(name, order):
+    # k/eta = 0.5 1/s, kappa/zeta_r = 0.75 1/s; T = 2 s; dt = 0.1 .. 0.025 s
+    errs = np.array([trap_error(name, dt) for dt in (0.1, 0.05, 0.025)])
+    for col in range(2):  # position, angle
+        rates = np.log2(errs[:-1, col] / errs[1:, col])
+        # asymptotic ratio 2^order; the next term of the error is O(dt)
+        # relative, i.e. within 0.15 at k dt/eta <= 0.05
+        np.testing.assert_allclose(rates, order, atol=0.15)
+
+
+def test_heun_adaptive_meets_tolerance():
+    x_ex, phi_ex = exact(2.0)
+    errs = []
+    for atol in (1e-4, 1e-6):
+        atoms = one_cell()
+        dyn = HeunDynamics(atoms, 1.0, atol=atol, rtol=0.0, growth=False, noise=False,
+                           max_displacement=10.0)
+        dyn.run_until(time=2.0)
+        assert dyn.time == pytest.approx(2.0, abs=1e-12)
+        errs.append(np.linalg.norm(atoms.positions[0] - x_ex))
+        # global error: about (number of steps) x (local error); the local
+        # error of the second-order solution is well below atol
+        assert errs[-1] < dyn.nsteps * atol
+    # the local error of the Euler estimate ~ dt^2 and the kept Heun solution
+    # ~ dt^3, so 100x tighter atol reduces the error by ~100^(3/2) / 100^... > 10
+    assert errs[1] < errs[0] / 10
+
+
+def test_implicit_is_exact_backward_euler_in_a_trap():
+    atoms = one_cell(kappa=0.0)
+    dt = 3.0  # k dt / eta = 1.5: beyond nothing, still exact
+    dyn = ImplicitDynamics(atoms, dt, growth=False, noise=False, ftol=1e-13,
+                           max_displacement=10.0)
+    dyn.run(2)
+    np.testing.assert_allclose(atoms.positions[0],
+                               np.array([1.0, -0.5, 0.3]) / (1 + 1.0 * dt / ETA) ** 2,
+                               atol=1e-12)
+
+
+def test_implicit_stable_far_beyond_the_explicit_limit():
+    atoms = one_cell(k=1000.0, kappa=0.0)
+    dyn = ImplicitDynamics(atoms, 1.0, growth=False, noise=False, ftol=1e-10,
+                           max_displacement=10.0)  # k dt/eta = 500
+    dyn.run(3)
+    assert np.linalg.norm(atoms.positions[0]) < 1e-6 * 1.2
+
+
+def test_rotation_gradient_by_finite_differences():
+    rng = np.random.default_rng(3)
+    u = rng.normal(size=(4, 3))
+    u /= np.linalg.norm(u, axis=1)[:, None]
+    a = np.array([0.3, -0.2, 0.9])
+    E = lambda v: -(v @ a).sum()  # noqa: E731
+    theta = 0.4 * rng.normal(size=(4, 3))
+    ur = _rotate(u, theta)
+    M = np.cross(ur, a)  # torque of E at the rotated state
+    g = -_left_jacobian_T(theta, M)
+    h = 1e-6
+    fd = np.zeros_like(theta)
+    for i in range(4):
+        for c in range(3):
+            tp = theta.copy()
+            tp[i, c] += h
+            tm = theta.copy()
+            tm[i, c] -= h
+            fd[i, c] = (E(_rotate(u, tp)) - E(_rotate(u, tm))) / (2 * h)
+    # central differences: error h^2 |E'''| ~ 1e-12, round-off 1e-16/h ~ 1e-10
+    np.testing.assert_allclose(g, fd, atol=1e-9)
+
+
+def test_implicit_objective_gradient_by_finite_differences():
+    atoms = cluster()
+    dyn = ImplicitDynamics(atoms, 0.05, growth=False, noise=True, seed=2)
+    xf, xm = dyn._noise()
+    sysd = dyn._system(0.05, xf, xm)
+    x0 = atoms.positions.copy()
+    u0 = atoms.arrays["director"].copy()
+    E0 = atoms.calc.get_potential_energy(atoms)
+    rng = np.random.default_rng(0)
+    q = 0.02 * rng.normal(size=len(sysd["diag"]))
+    _, g, _ = dyn._objective(q, sysd, x0, u0, E0)
+    h = 1e-6
+    for j in rng.choice(len(q), 12, replace=False):
+        qp, qm = q.copy(), q.copy()
+        qp[j] += h
+        qm[j] -= h
+        fd = (dyn._objective(qp, sysd, x0, u0, E0)[0]
+              - dyn._objective(qm, sysd, x0, u0, E0)[0]) / (2 * h)
+        # Hertz energies are C2 in the overlap: O(h^2 E''') plus round-off
+        assert fd == pytest.approx(g[j], abs=1e-6 * max(1.0, abs(g[j])))
+
+
+def cluster():
+    """Six rods crossing at large angles, overlapping in their soft shells
+    (segment gaps 1.3-1.5 um, within (2Rc, 2R) = (1.0, 1.6) um), in a trap: a
+    minimum with E > 0.  Near-parallel pairs are avoided: the closest points
+    of two nearly parallel segments jump, and so does the contact torque."""
+    ang = [0.0, 1.2, 2.4, 0.5, 1.9, 2.9]
+    x = [(0.0, 0.0, 1.4 * i - 3.5) for i in range(6)]
+    u = [(math.cos(a), math.sin(a), 0.1) for a in ang]
+    atoms = make_cells(x, u, [2.0, 1.5, 2.5, 1.0, 2.0, 1.8], P)
+    atoms.calc = TrapCalculator(k=10.0, kappa=0.0)
+    return atoms
+
+
+def relax(name):
+    atoms = cluster()
+    T = 4.0  # 20 trap relaxation times eta/k: E within ~1e-8 of its minimum
+    if name == "euler":  # explicit Euler at the adaptive stable step
+        dyn = OverdampedDynamics(atoms, 0.1, growth=False, noise=False)
+    elif name == "heun":
+        dyn = HeunDynamics(atoms, 0.1, atol=1e-6, rtol=0.0, growth=False, noise=False)
+    else:
+        dyn = ImplicitDynamics(atoms, 0.2, growth=False, noise=False, ftol=1e-7)
+    E = []
+    dyn.attach(lambda: E.append(atoms.calc.get_potential_energy(atoms)), interval=1)
+    dyn.run_until(time=T)
+    return np.array(E), atoms
+
+
+def test_energy_decreases_and_all_schemes_reach_the_same_minimum():
+    res = {name: relax(name) for name in ("euler", "heun", "implicit")}
+    for name, (E, atoms) in res.items():
+        # gradient flow: non-increasing up to round-off of the energy sum
+        assert np.all(np.diff(E) <= 1e-12 * E[0]), name
+        assert E[-1] < 0.5 * E[0], name
+    E_ref, a_ref = res["euler"]
+    for name in ("heun", "implicit"):
+        E, atoms = res[name]
+        # all runs are within ~exp(-20) of the minimum: the same energy and
+        # positions to the convergence of the flows
+        assert E[-1] == pytest.approx(E_ref[-1], rel=1e-6), name
+        np.testing.assert_allclose(atoms.positions, a_ref.positions, atol=1e-5)
+
+
+def growth_run(cls, dt, c, **kw):
+    x = [(-1.3, 0.0, 0.0), (1.3, 0.4, 0.0), (0.0, 1.5, 0.6)]
+    u = [(1, 0.1, 0), (1, -0.2, 0.1), (0.3, 1, 0)]
+    atoms = make_cells(x, u, [1.2, 1.8, 1.0], P, seed=4)
+    atoms.calc = BiofilmCalculator(P)
+    growth = Growth(P, np.random.default_rng(11))  # own stream: same divisions in every run
+    dyn = cls(atoms, dt, growth=growth, growth_speedup=c, noise=False, **kw)
+    dyn.run_until(time=3500.0)
+    return atoms
+
+
+def test_implicit_at_a_large_step_agrees_with_explicit_at_a_tiny_step():
+    c = 300.0
+    ref = growth_run(OverdampedDynamics, 5.0, c)  # adaptive explicit, dt ~ 0.5 s
+    big = growth_run(ImplicitDynamics, 25.0, c, ftol=1e-6)  # 50x the explicit step
+    n = np.sum(ref.arrays["species"] == 0)
+    assert n >= 6
+    # division times follow the growth rates only: the same N(t), ids and slots
+    np.testing.assert_array_equal(big.arrays["cell_id"], ref.arrays["cell_id"])
+    np.testing.assert_array_equal(big.arrays["length"], ref.arrays["length"])
+    # positions agree to a fraction of the shell R - Rc = 0.3 um (measured
+    # 0.064 um at dt = 25 s, 0.059 um at 12.5 s: the difference is set by
+    # the contact geometry's sensitivity, not by the step)
+    assert np.abs(big.positions - ref.positions).max() < 0.1
+    e_ref = ref.calc.get_potential_energy(ref)
+    assert big.calc.get_potential_energy(big) == pytest.approx(e_ref, rel=0.2)
+
+
+def test_heun_with_growth_and_noise_runs_and_is_reproducible():
+    def run():
+        atoms = make_cells([(0, 0, 0)], [(1, 0, 0)], [P.Lmax - 0.05], P, seed=1)
+        atoms.calc = BiofilmCalculator(P)
+        dyn = HeunDynamics(atoms, 5.0, seed=7, growth_speedup=100)
+        dyn.run_until(time=200.0)
+        return atoms, dyn
+    a, dyn = run()
+    b, _ = run()
+    assert len(a) == 2 and dyn.ndivisions == 1
+    np.testing.assert_array_equal(a.positions, b.positions)
+    assert a.get_velocities().shape == (2, 3)
+
+
+def test_errors():
+    atoms = one_cell()
+    with pytest.raises(ValueError, match=r"^atol must be a positive finite length in um, "
+                                         r"got -1\.0$"):
+        HeunDynamics(atoms, 1.0, atol=-1)
+    with pytest.raises(ValueError, match=r"^rtol must be a finite number >= 0, got nan$"):
+        HeunDynamics(atoms, 1.0, rtol=float("nan"))
+    with pytest.raises(ValueError, match=r"^ftol must be a positive finite force in pN, "
+                                         r"got 0\.0$"):
+        ImplicitDynamics(atoms, 1.0, ftol=0)
+    with pytest.raises(ValueError, match=r"^maxiter must be an integer >= 1, got 0$"):
+        ImplicitDynamics(atoms, 1.0, maxiter=0)
+    with pytest.raises(TypeError):
+        EulerDynamics(atoms, 1.0, adaptive=True)  # fixed step by definition
+
+
+def test_implicit_failure_message():
+    atoms = cluster()
+    dyn = ImplicitDynamics(atoms, 1.0, growth=False, noise=False, ftol=1e-14, maxiter=1,
+                           min_timestep=0.6)
+    with pytest.raises(SimulationUnstable, match=r"^step 0 \(t = 0 s\): the implicit solve "
+                       r"failed at dt = 1 s, the smallest step allowed \(min_timestep = "
+                       r"0\.6 s\): the largest residual is [0-9.e+-]+ pN > ftol = 1e-14 pN "
+                       r"after 1 iterations\. Raise maxiter or ftol, or lower min_timestep\.$"):
+        dyn.run(1)
+    np.testing.assert_array_equal(atoms.positions, cluster().positions)
