@@ -72,12 +72,14 @@ def _left_jacobian_T(theta, m):
     return m - b[:, None] * txm + c[:, None] * np.cross(theta, txm)
 
 
-def _lbfgs(fun, y, gtol, maxiter, m=10):
+def _lbfgs(fun, y, gtol, maxiter, m=10, fnoise=0.0):
     """Minimise ``fun`` from ``y`` by L-BFGS with a backtracking Armijo line search.
 
     ``fun(y) -> (f, g, res)``; stops as soon as ``res <= gtol`` (the caller's
     residual) or after ``maxiter`` iterations.  Returns ``(y, res, iterations)``
-    of the best point.
+    of the last point.  ``fnoise`` is the round-off of ``f``: a trial step is
+    accepted when it lowers ``f`` by the Armijo amount to within ``fnoise``
+    (near convergence the decrease falls below the round-off of the energy).
     """
     f, g, res = fun(y)
     S, Y, rho = [], [], []
@@ -104,7 +106,7 @@ def _lbfgs(fun, y, gtol, maxiter, m=10):
         for _ in range(40):
             y1 = y + t * d
             f1, g1, res1 = fun(y1)
-            if f1 <= f + 1e-4 * t * slope or res1 <= gtol:
+            if f1 <= f + 1e-4 * t * slope + fnoise or res1 <= gtol:
                 break
             t *= 0.5
         else:
@@ -561,7 +563,9 @@ class ImplicitDynamics(_Scheme):
             phi, g, res = self._objective(q, sysd, x0, u0, E0)
             return phi, g / s, res
 
-        y, res, nit = _lbfgs(fun, np.zeros(len(s)), self.ftol, self.maxiter)
+        # round-off of the energy sum, a few ulps per agent
+        fnoise = 1e-15 * len(self.atoms) * max(abs(E0), 1e-300)
+        y, res, nit = _lbfgs(fun, np.zeros(len(s)), self.ftol, self.maxiter, fnoise=fnoise)
         self.niterations += nit
         return y / s, res, res <= self.ftol, sysd
 
