@@ -8,7 +8,7 @@ same equation of motion (that of :class:`asefilm.dynamics.OverdampedDynamics`)::
     Z(q) dq/dt = -grad E(q) + f_nc,    q = (centres, rotation vectors; gel centres)
 
 with ``Z`` the friction matrix (ambient drag times ``c = growth_speedup``,
-plus the 6x6 substrate friction of cells touching the substrate; gel drag
+plus the unscaled 6x6 substrate friction of cells touching the substrate; gel drag
 times ``c_gel``), ``-grad E`` the calculator's forces and torques and
 ``f_nc`` the random force and moment, drawn once per step (the paper's
 symmetry-breaking noise: a force held over a step, not a Wiener increment).
@@ -378,7 +378,7 @@ class ImplicitDynamics(_Scheme):
 
     over ``dq = (dx_i for every movable agent, theta_i for every cell)``.
     ``Z`` is the friction matrix at ``q_n`` (ambient drag ``c eta0`` and
-    ``c eta0 L^3/12`` per axis, plus ``c`` times the 6x6 substrate friction of
+    ``c eta0 L^3/12`` per axis, plus the (unscaled) 6x6 substrate friction of
     a cell touching the substrate; gel ``c_gel eta_gel``; anchored gel is
     fixed), so the step is linearly implicit in the friction, which keeps it
     first order.  Rotations: each cell's director is ``u = R(theta) u_n``
@@ -505,7 +505,7 @@ class ImplicitDynamics(_Scheme):
                 for k in np.flatnonzero(touch):
                     i = cells[k]
                     dofs = 3 * tpos[i] + np.arange(3)
-                    block = c * Z[k]
+                    block = Z[k]  # substrate friction is physical: never scaled by c
                     if rpos[i] >= 0:
                         dofs = np.concatenate([dofs, nt + 3 * rpos[i] + np.arange(3)])
                     else:

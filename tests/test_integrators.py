@@ -212,10 +212,13 @@ def test_energy_decreases_and_all_schemes_reach_the_same_minimum():
     for name in ("heun",):
         E, atoms = res[name]
         # the same basin, the same minimum.  The minimum is shallow along the
-        # rods' contact rotations (no trap on directors): three quasi-static
-        # steps leave 1.3e-7 relative in E (measured), hence rel=1e-6 here
+        # rods' contact rotations (no trap on directors), so the end point of
+        # the flow drifts along that floor with round-off: 1.3e-7 relative in E
+        # with one thread chunk, 1.2e-5 with two (another summation order in
+        # the contact kernel), both measured; neighbouring minima differ by
+        # 6e-3 (above), so rel=1e-4 still tells the minimum apart
         Emin = atoms.calc.get_potential_energy(atoms)
-        assert Emin == pytest.approx(a_ref.calc.get_potential_energy(a_ref), rel=1e-6), name
+        assert Emin == pytest.approx(a_ref.calc.get_potential_energy(a_ref), rel=1e-4), name
         np.testing.assert_allclose(atoms.positions, a_ref.positions, atol=1e-2)
 
 
