@@ -6,6 +6,16 @@ Public names::
     from asefilm import H5MDWriter, read_frame, write_extxyz
 """
 import importlib
+import os as _os
+
+# In a source checkout (tests run from the repository root put it first on
+# sys.path) the top-level folder analysis/ is not inside asefilm/ as it is
+# in an installed wheel (setuptools package-dir); let asefilm.analysis
+# resolve to it there too.
+_here = _os.path.dirname(__file__)
+if not _os.path.isdir(_os.path.join(_here, "analysis")) and _os.path.isfile(
+        _os.path.join(_os.path.dirname(_here), "analysis", "__init__.py")):
+    __path__.append(_os.path.dirname(_here))
 
 from . import units
 from .agents import CELL, GEL, make_cells
