@@ -3,6 +3,7 @@
 Run ``python benchmarks/bench_gel.py`` (full: 1e4 and 1e5 particles, three
 calibration targets on 14 um blocks, the cavity test) or with ``--smoke``
 (small sizes, well under a minute).  Writes ``benchmarks/results/gel.json``
+(``gel-smoke.json`` with ``--smoke``)
 and prints a table.  Threads follow ``NUMBA_NUM_THREADS``.
 """
 from __future__ import annotations
@@ -76,9 +77,13 @@ def bench_calibration(targets, size, seed0):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--smoke", action="store_true", help="small sizes, quick")
-    ap.add_argument("--out", default=str(pathlib.Path(__file__).parent / "results" / "gel.json"))
+    ap.add_argument("--out", default=None,
+                    help="results file (default results/gel.json, gel-smoke.json with --smoke)")
     args = ap.parse_args(argv)
     p = GelParameters()
+    if args.out is None:
+        args.out = str(pathlib.Path(__file__).parent / "results" /
+                       ("gel-smoke.json" if args.smoke else "gel.json"))
     if args.smoke:
         counts, repeats, targets, size = (2000, 10000), 3, (1e3,), 12.0
     else:
