@@ -181,6 +181,9 @@ class Kymograph(CellAnalysis):
             shell = 4.0 * np.pi / 3.0 * shape[:, None] * (e[1:] ** 3 - e[:-1] ** 3)[None, :]
             if self._substrate:
                 shell = 0.5 * shell
-            res.kymograph = res.sum / shell
+            # frames whose ellipsoid is degenerate (one cell) have no shells: NaN
+            with np.errstate(divide="ignore", invalid="ignore"):
+                res.kymograph = np.where(shell > 0, res.sum / np.where(shell > 0, shell, 1.0),
+                                         np.nan)
         else:
             res.kymograph = safe_divide(res.sum, res.count)
