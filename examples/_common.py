@@ -43,8 +43,9 @@ def grow(atoms, name, args, callbacks=()):
     x = atoms.positions[cells]
     write_extxyz(os.path.join(args.outdir, name + "-final.xyz"), atoms[cells],
                  stresses=S)
-    g = np.linalg.eigvalsh(np.cov((x - x.mean(0)).T))
+    g = np.sqrt(np.maximum(np.linalg.eigvalsh(np.cov((x - x.mean(0)).T)), 0.0)) \
+        if len(x) > 1 else np.zeros(3)
     print(f"{name:28s} {dyn.n_cells:5d} cells  t = {dyn.time / 3600:5.2f} h  {dyn.nsteps:7d} steps"
-          f"  wall {wall:7.1f} s  mean p = {p.mean():8.2f} Pa  aspect ratio "
-          f"{np.sqrt(g[-1] / g[0]):.2f}  ({reason}) -> {path}")
+          f"  wall {wall:7.1f} s  mean p = {p.mean():8.2f} Pa  gyration radii "
+          f"{g[2]:.2f} {g[1]:.2f} {g[0]:.2f} um  ({reason}) -> {path}")
     return dyn
