@@ -178,15 +178,22 @@ def cellcell_forces(x, u, h, r, A, B, delta_c, offsets, nbr, bounds, want_virial
     T = np.empty((n, 3))
     W = np.zeros((nv, 3, 3))
     for i in prange(n):
-        s = np.zeros(8)
-        for c in range(nch):
-            for a in range(8):
-                s[a] += acc[c, i, a]
+        # no allocation inside the parallel loop (heap allocation serialises threads)
         for a in range(3):
-            F[i, a] = s[a]
-            T[i, a] = s[3 + a]
-        E[i] = s[6]
-        K[i] = s[7]
+            fa = 0.0
+            ta = 0.0
+            for c in range(nch):
+                fa += acc[c, i, a]
+                ta += acc[c, i, 3 + a]
+            F[i, a] = fa
+            T[i, a] = ta
+        ei = 0.0
+        ki = 0.0
+        for c in range(nch):
+            ei += acc[c, i, 6]
+            ki += acc[c, i, 7]
+        E[i] = ei
+        K[i] = ki
         if want_virial:
             for c in range(nch):
                 for a in range(3):
