@@ -270,14 +270,25 @@ class OverdampedDynamics(MolecularDynamics):
             dt = self.stable_timestep(speed, K)
         else:
             dt = self.dt
-        if self._t_stop is not None:
-            dt = min(dt, self._t_stop - self.time)
+        dt = self._clip_to_stop(dt)
         self._check(F, M, speed, dt)
         x = atoms.positions.copy()
         n = atoms.arrays["director"].copy()
         advance(len(x), x, n, v, w, dt)
         atoms.positions = x
         atoms.arrays["director"] = n
+        self._finish_step(v, w, dt)
+
+    def _clip_to_stop(self, dt):
+        """Shorten ``dt`` so that ``run_until(time=...)`` lands on its time."""
+        if self._t_stop is not None:
+            dt = min(dt, self._t_stop - self.time)
+        return dt
+
+    def _finish_step(self, v, w, dt):
+        """After the mechanical update of a step: velocities, growth and
+        division, step callbacks, time and step bookkeeping (every scheme)."""
+        atoms = self.atoms
         atoms.set_velocities(v)
         atoms.arrays["angular_velocity"] = w
         if self.growth is not None:

@@ -191,23 +191,6 @@ class _Scheme(OverdampedDynamics):
         self.atoms.positions = x
         self.atoms.arrays["director"] = u
 
-    def _finish_step(self, v, w, dt):
-        atoms = self.atoms
-        atoms.set_velocities(v)
-        atoms.arrays["angular_velocity"] = w
-        if self.growth is not None:
-            self.ndivisions += self.growth(atoms, self.time, dt)
-        for cb in self.callbacks:
-            cb(self, self.time, dt)
-        self.time += dt
-        self.last_dt = dt
-        atoms.info["time"] = self.time
-        atoms.info["step"] = self.nsteps + 1
-
-    def _clip_to_stop(self, dt):
-        if self._t_stop is not None:
-            dt = min(dt, self._t_stop - self.time)
-        return dt
 
     def _lever(self):
         """Distance (um) from the centre to the farthest point of each agent, ``L/2 + R``."""
