@@ -32,56 +32,9 @@ import numpy as np
 from .._numba import JIT, dual, njit, prange
 from .geometry import fallback_normal
 from .hertz import hertz_shell_core, hertz_stiffness
+from .neighbors import _grid
 
 __all__ = ["build_cross_list", "cellgel_forces", "cellgel_pair", "cell_gel"]
-
-
-# a private copy of the cell-list binning, so that this module does not
-# depend on the internals of the rod-rod neighbour list
-@njit(**JIT)
-def _bins(x, bsize, max_bins):
-    n = x.shape[0]
-    lo = np.empty(3)
-    hi = np.empty(3)
-    for d in range(3):
-        lo[d] = np.inf
-        hi[d] = -np.inf
-    for i in range(n):
-        for d in range(3):
-            v = x[i, d]
-            if v < lo[d]:
-                lo[d] = v
-            if v > hi[d]:
-                hi[d] = v
-    # grow the bin size until the grid is at most max_bins
-    while True:
-        nb = np.empty(3, np.int64)
-        tot = 1
-        for d in range(3):
-            nb[d] = max(1, int((hi[d] - lo[d]) / bsize) + 1)
-            tot *= nb[d]
-        if tot <= max_bins:
-            break
-        bsize *= 1.26
-    binof = np.empty(n, np.int64)
-    for i in range(n):
-        bx = min(int((x[i, 0] - lo[0]) / bsize), nb[0] - 1)
-        by = min(int((x[i, 1] - lo[1]) / bsize), nb[1] - 1)
-        bz = min(int((x[i, 2] - lo[2]) / bsize), nb[2] - 1)
-        binof[i] = (bx * nb[1] + by) * nb[2] + bz
-    nbt = nb[0] * nb[1] * nb[2]
-    start = np.zeros(nbt + 1, np.int64)
-    for i in range(n):
-        start[binof[i] + 1] += 1
-    for b in range(nbt):
-        start[b + 1] += start[b]
-    fill = start[:-1].copy()
-    order = np.empty(n, np.int64)
-    for i in range(n):
-        b = binof[i]
-        order[fill[b]] = i
-        fill[b] += 1
-    return nb, binof, start, order
 
 
 @njit(**JIT)
@@ -194,14 +147,14 @@ def build_cross_list(xr, ur, hr, rr, xs, rs, skin):
     for i in range(nr):
         maxrr = max(maxrr, rr[i])
     bsize = maxrr + maxrs + skin
-    nb, binof, start, order = _bins(xs, bsize, 4 * ns + 64)
+    nb, binof, start, order = _grid(xs, bsize, 4 * ns + 64)
     lo = np.empty(3)
     for d in range(3):
         lo[d] = np.inf
     for j in range(ns):
         for d in range(3):
             lo[d] = min(lo[d], xs[j, d])
-    # _bins may have enlarged the bin size to bound the grid: recover it
+    # _grid may have enlarged the bin size to bound the grid: recover it
     hi = np.empty(3)
     for d in range(3):
         hi[d] = -np.inf
