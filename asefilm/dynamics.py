@@ -285,13 +285,14 @@ class OverdampedDynamics(MolecularDynamics):
             dt = min(dt, self._t_stop - self.time)
         return dt
 
-    def _finish_step(self, v, w, dt):
+    def _finish_step(self, v, w, dt, grow=True):
         """After the mechanical update of a step: velocities, growth and
-        division, step callbacks, time and step bookkeeping (every scheme)."""
+        division (unless the scheme grew before its update, ``grow=False``),
+        step callbacks, time and step bookkeeping (every scheme)."""
         atoms = self.atoms
         atoms.set_velocities(v)
         atoms.arrays["angular_velocity"] = w
-        if self.growth is not None:
+        if grow and self.growth is not None:
             self.ndivisions += self.growth(atoms, self.time, dt)
         for cb in self.callbacks:
             cb(self, self.time, dt)

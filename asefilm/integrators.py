@@ -44,6 +44,10 @@ class ImplicitSolveError(SimulationUnstable):
     """The minimisation of an implicit step did not converge."""
 
 
+class _TooFar(Exception):
+    """An iterate of an implicit solve moves a point beyond ``max_displacement``."""
+
+
 def _rotate(u, theta):
     """Directors ``u`` (n, 3) rotated by rotation vectors ``theta`` (n, 3), exactly."""
     u = np.array(u, dtype=float, order="C")
@@ -72,7 +76,7 @@ def _left_jacobian_T(theta, m):
     return m - b[:, None] * txm + c[:, None] * np.cross(theta, txm)
 
 
-def _lbfgs(fun, y, gtol, maxiter, m=10, fnoise=0.0):
+def _lbfgs(fun, y, gtol, maxiter, m=10, fnoise=0.0, maxfar=3):
     """Minimise ``fun`` from ``y`` by L-BFGS with a backtracking Armijo line search.
 
     ``fun(y) -> (f, g, res)``; stops as soon as ``res <= gtol`` (the caller's
@@ -80,10 +84,15 @@ def _lbfgs(fun, y, gtol, maxiter, m=10, fnoise=0.0):
     of the last point.  ``fnoise`` is the round-off of ``f``: a trial step is
     accepted when it lowers ``f`` by the Armijo amount to within ``fnoise``
     (near convergence the decrease falls below the round-off of the energy).
+    ``f = inf`` marks a trial point outside the caller's domain (a move
+    beyond ``max_displacement``): the step is shortened, and when the full
+    quasi-Newton step of ``maxfar`` iterations in a row leaves the domain,
+    the minimum lies outside it and :class:`_TooFar` is raised.
     """
     f, g, res = fun(y)
     S, Y, rho = [], [], []
     nit = 0
+    nfar = 0
     while res > gtol and nit < maxiter:
         # two-loop recursion
         d = -g
@@ -103,9 +112,18 @@ def _lbfgs(fun, y, gtol, maxiter, m=10, fnoise=0.0):
             d = -g
             slope = g @ d
         t = 1.0
-        for _ in range(40):
+        for trial in range(40):
             y1 = y + t * d
             f1, g1, res1 = fun(y1)
+            if f1 == math.inf:  # outside the caller's domain: shorten
+                if trial == 0:
+                    nfar += 1
+                    if nfar >= maxfar:
+                        raise _TooFar
+                t *= 0.5
+                continue
+            if trial == 0:
+                nfar = 0
             if f1 <= f + 1e-4 * t * slope + fnoise or res1 <= gtol:
                 break
             t *= 0.5
@@ -373,16 +391,25 @@ class ImplicitDynamics(_Scheme):
     rotated state); the spin component along ``u_n`` carries the drag only.
     ``Phi`` is minimised by L-BFGS (:func:`_lbfgs`: ten pairs, backtracking
     Armijo line search, every iterate lowers ``Phi``) in variables scaled by
-    ``sqrt(diag(Z)/dt)``, in which the Hessian is ``I + (stiffness)`` and
-    the first trial step of length one never overshoots a free direction,
-    starting from ``dq = 0``.  Convergence: the residual
+    ``sqrt(diag(Z)/dt + K)`` (``preconditioner=True``; ``K`` the
+    calculator's contact stiffness of each agent, times ``L^2/12`` for
+    rotations: a Jacobi preconditioner, so that a cell in a hard-core
+    contact and a free gel sphere both see a Hessian of order one), starting
+    from the previous step's velocities times ``dt`` (``predictor=True``;
+    from ``dq = 0`` when that does not lower ``Phi``).  Convergence: the residual
     of the step equations, ``r = Z dq/dt - F - f_nc`` per agent, satisfies
     ``max_i |r_i| <= ftol`` pN for forces and ``|r_i^rot| <= ftol (L_i/2 + R)``
     for torques (a force ``ftol`` at the tip).  A solve that does not converge
     in ``maxiter`` iterations, or whose step moves a point farther than
     ``max_displacement``, is retried with half the step; below
     ``min_timestep`` the run stops with :class:`ImplicitSolveError`.
-    Growth and division act after the solve.
+    Growth and division over the step act *before* the solve (a retried
+    step restores the state of ``t`` and grows again over the shorter step),
+    so the solve relaxes the lengths of ``t + dt`` and the state that
+    observers see is the relaxed one: backward Euler in the growth as well.
+    (The explicit schemes grow after their update; the state they record
+    carries one step's unrelaxed growth, a relative stress bias of about
+    ``dt/tau`` with ``tau = c eta0/k``.)
 
     Order 1; A-stable: any ``dt`` is stable and, as
     ``Phi(dq_{n+1}) <= Phi(0)``, the energy never increases without growth
@@ -402,8 +429,17 @@ class ImplicitDynamics(_Scheme):
     min_timestep : float, s
         Default ``1e-6 timestep``.
     max_displacement : float, um
-        Largest move of a point in one step before the step is halved;
-        default ``R - Rc``, the soft shell.
+        Largest move of a point in one step before the step is halved
+        (an iterate beyond it abandons the solve at once); after a halved
+        step the next one is twice as long, up to ``timestep``.  Default
+        ``R - Rc``, the soft shell: a fast rearrangement (after a division
+        under confinement) is then followed over several shorter steps
+        rather than jumped in one, which can land in another local minimum
+        than the continuous dynamics (measured on a growing cluster: 0.024
+        um from the explicit path at the default, 0.14-0.18 um with ``R``).
+    preconditioner, predictor : bool
+        The scaling and the starting point above (True: faster; False:
+        the unpreconditioned solve from rest).
     seed, growth, growth_speedup, gel_speedup, noise, trajectory
         As for :class:`~asefilm.dynamics.OverdampedDynamics`.
 
@@ -428,7 +464,8 @@ class ImplicitDynamics(_Scheme):
 
     def __init__(self, atoms, timestep, *, ftol=1e-5, maxiter=500, seed=0, growth=True,
                  growth_speedup=1.0, gel_speedup="auto", noise=True, min_timestep=None,
-                 max_displacement=None, trajectory=None):
+                 max_displacement=None, preconditioner=True, predictor=True,
+                 trajectory=None):
         ftol = float(ftol)
         if not (math.isfinite(ftol) and ftol > 0):
             raise ValueError(f"ftol must be a positive finite force in pN, got {ftol!r}")
@@ -444,6 +481,9 @@ class ImplicitDynamics(_Scheme):
                          adaptive=False, min_timestep=min_timestep,
                          max_displacement=max_displacement, trajectory=trajectory)
         self.ftol = ftol
+        self.preconditioner = 1.0 if preconditioner else 0.0
+        self.predictor = bool(predictor)
+        self._dt_next = None
         self.maxiter = maxiter
         self.niterations = 0
         self.nevaluations = 0
@@ -451,7 +491,8 @@ class ImplicitDynamics(_Scheme):
 
     def todict(self):
         d = super().todict()
-        d.update(type="implicit-dynamics", ftol=self.ftol, maxiter=self.maxiter)
+        d.update(type="implicit-dynamics", ftol=self.ftol, maxiter=self.maxiter,
+                 preconditioner=bool(self.preconditioner), predictor=self.predictor)
         return d
 
     # ------------------------------------------------------------------
@@ -510,6 +551,17 @@ class ImplicitDynamics(_Scheme):
                     fnc=fnc, dt=dt,
                     lever=lever)
 
+    def _moves_too_far(self, qt, qr, sysd):
+        """Whether a point of some agent moves farther than ``max_displacement``
+        (a translation plus the lever arm times the rotation angle, an upper bound)."""
+        return self._largest_move(qt, qr, sysd) > self.max_displacement
+
+    def _largest_move(self, qt, qr, sysd):
+        move = np.zeros(len(self.atoms))
+        move[sysd["imov"]] = np.sqrt(np.einsum("ij,ij->i", qt, qt))
+        move[sysd["irot"]] += sysd["lever"] * np.sqrt(np.einsum("ij,ij->i", qr, qr))
+        return float(move.max()) if len(move) else 0.0
+
     def _objective(self, q, sysd, x0, u0, E0):
         """``Phi(q)`` (pN um), its gradient (pN, pN um) and the residual norm (pN)."""
         atoms = self.atoms
@@ -517,6 +569,8 @@ class ImplicitDynamics(_Scheme):
         imov, irot, nt, A, dt = sysd["imov"], sysd["irot"], sysd["nt"], sysd["A"], sysd["dt"]
         qt = q[:nt].reshape(-1, 3)
         qr = q[nt:].reshape(-1, 3)
+        if self._moves_too_far(qt, qr, sysd):
+            return math.inf, None, math.inf
         x = x0.copy()
         x[imov] += qt
         u = u0.copy()
@@ -536,53 +590,114 @@ class ImplicitDynamics(_Scheme):
         res = max(rt.max() if len(rt) else 0.0, rr.max() if len(rr) else 0.0)
         return phi, g, res
 
+    def _stiffness_diagonal(self, sysd):
+        """Estimate (pN/um per translation, pN um per rotation) of the diagonal
+        of the Hessian of ``E`` at the start of the step: the calculator's
+        contact stiffness of each agent, times ``L^2/12`` for rotations (a
+        contact anywhere along the rod, on average)."""
+        atoms = self.atoms
+        K = atoms.calc.get_property("stiffness", atoms)
+        L = atoms.arrays["length"]
+        kt = np.repeat(K[sysd["imov"]], 3)
+        kr = np.repeat(K[sysd["irot"]] * L[sysd["irot"]] ** 2 / 12.0, 3)
+        return self.preconditioner * np.concatenate([kt, kr])
+
     def _solve(self, dt, xf, xm, x0, u0, E0):
         """Minimise Phi; returns (dq, residual, converged, system)."""
         sysd = self._system(dt, xf, xm)
-        s = np.sqrt(sysd["diag"] / dt)
+        s = np.sqrt(sysd["diag"] / dt + self._stiffness_diagonal(sysd))
 
         def fun(y):
             q = y / s
             phi, g, res = self._objective(q, sysd, x0, u0, E0)
-            return phi, g / s, res
+            return phi, (None if g is None else g / s), res
 
         # round-off of the energy sum, a few ulps per agent
         fnoise = 1e-15 * len(self.atoms) * max(abs(E0), 1e-300)
-        y, res, nit = _lbfgs(fun, np.zeros(len(s)), self.ftol, self.maxiter, fnoise=fnoise)
+        y0 = np.zeros(len(s))
+        if self.predictor:
+            # the previous step's velocities extrapolated over this step
+            v = self.atoms.get_velocities()
+            w = self.atoms.arrays["angular_velocity"]
+            u = self.atoms.arrays["director"][sysd["irot"]]
+            wr = w[sysd["irot"]]
+            wr = wr - np.einsum("ij,ij->i", wr, u)[:, None] * u
+            q1 = dt * np.concatenate([v[sysd["imov"]].ravel(), wr.ravel()])
+            if np.all(np.isfinite(q1)) and np.any(q1):
+                y1 = q1 * s
+                if fun(y1)[0] < 0.0:  # Phi(0) = 0; inf when too far
+                    y0 = y1
+        y, res, nit = _lbfgs(fun, y0, self.ftol, self.maxiter, fnoise=fnoise)
         self.niterations += nit
         return y / s, res, res <= self.ftol, sysd
+
+    def _save(self):
+        """What growth changes: the agents' arrays, info and the generator state."""
+        atoms = self.atoms
+        rngs = [self.rng] if self.growth is None or self.growth.rng is self.rng else \
+            [self.rng, self.growth.rng]
+        return ({k: v.copy() for k, v in atoms.arrays.items()}, dict(atoms.info),
+                [(g, g.bit_generator.state) for g in rngs],
+                None if self.growth is None else self.growth.ndivisions)
+
+    def _restore(self, saved):
+        arrays, info, states, ndiv = saved
+        atoms = self.atoms
+        atoms.arrays.clear()
+        atoms.arrays.update({k: v.copy() for k, v in arrays.items()})
+        atoms.info.clear()
+        atoms.info.update(info)
+        for g, state in states:
+            g.bit_generator.state = state
+        if self.growth is not None:
+            self.growth.ndivisions = ndiv
 
     def step(self):
         atoms = self.atoms
         calc = atoms.calc
-        xf, xm = self._noise()
-        x0 = atoms.positions.copy()
-        u0 = atoms.arrays["director"].copy()
-        E0 = calc.get_property("energy", atoms)
-        dt = self._clip_to_stop(self.dt)
+        # after a halved step, grow back by a factor 2 per step
+        dt = self._clip_to_stop(self.dt if self._dt_next is None else min(self.dt, self._dt_next))
+        halved = False
+        saved = self._save() if self.growth is not None else None
         while True:
-            q, res, ok, sysd = self._solve(dt, xf, xm, x0, u0, E0)
-            nt = sysd["nt"]
-            qt = q[:nt].reshape(-1, 3)
-            qr = q[nt:].reshape(-1, 3)
-            move = np.zeros(len(atoms))
-            move[sysd["imov"]] = np.linalg.norm(qt, axis=1)
-            move[sysd["irot"]] += sysd["lever"] * np.linalg.norm(qr, axis=1)
-            dmax = float(move.max()) if len(move) else 0.0
-            if ok and dmax <= self.max_displacement:
-                break
+            # growth and division over the step come first, so that the solve
+            # relaxes the configuration of t + dt (lengths of t + dt: backward
+            # Euler in the growth too); a retried step starts again from t
+            ndiv = 0
+            if self.growth is not None:
+                if halved:
+                    self._restore(saved)
+                ndiv = self.growth(atoms, self.time, dt)
+            xf, xm = self._noise()
+            x0 = atoms.positions.copy()
+            u0 = atoms.arrays["director"].copy()
+            E0 = calc.get_property("energy", atoms)
+            try:
+                q, res, ok, sysd = self._solve(dt, xf, xm, x0, u0, E0)
+            except _TooFar:  # an iterate left the displacement bound: halve at once
+                ok, res, dmax = True, float("nan"), float("inf")
+            else:
+                nt = sysd["nt"]
+                qt = q[:nt].reshape(-1, 3)
+                qr = q[nt:].reshape(-1, 3)
+                dmax = self._largest_move(qt, qr, sysd)
+                if ok and dmax <= self.max_displacement:
+                    break
             if 0.5 * dt < self.min_timestep:
                 self._set_state(x0, u0)
+                if saved is not None:
+                    self._restore(saved)
                 why = (f"the largest residual is {res:.3g} pN > ftol = {self.ftol:.3g} pN "
                        f"after {self.maxiter} iterations" if not ok else
-                       f"a point moves {dmax:.3g} um > max_displacement = "
-                       f"{self.max_displacement:.3g} um")
+                       f"a point moves {'farther than' if math.isinf(dmax) else f'{dmax:.3g} um >'}"
+                       f" max_displacement = {self.max_displacement:.3g} um")
                 raise ImplicitSolveError(
                     f"step {self.nsteps} (t = {self.time:.6g} s): the implicit solve failed at "
                     f"dt = {dt:.3g} s, the smallest step allowed (min_timestep = "
                     f"{self.min_timestep:.3g} s): {why}. Raise maxiter or ftol, or lower "
                     "min_timestep.")
             dt *= 0.5
+            halved = True
         x = x0.copy()
         x[sysd["imov"]] += qt
         u = u0.copy()
@@ -593,4 +708,7 @@ class ImplicitDynamics(_Scheme):
         v[sysd["imov"]] = qt / dt
         w[sysd["irot"]] = qr / dt
         self.last_residual = res
-        self._finish_step(v, w, dt)
+        if halved or self._dt_next is not None:
+            self._dt_next = 2.0 * dt if 2.0 * dt < self.dt else None
+        self.ndivisions += ndiv
+        self._finish_step(v, w, dt, grow=False)

@@ -243,12 +243,37 @@ def test_implicit_at_a_large_step_agrees_with_explicit_at_a_tiny_step():
     np.testing.assert_array_equal(big.arrays["cell_id"], ref.arrays["cell_id"])
     # exact exponential growth compounded over ~7000 vs ~140 steps: round-off
     np.testing.assert_allclose(big.arrays["length"], ref.arrays["length"], rtol=1e-11)
-    # positions agree to a fraction of the shell R - Rc = 0.3 um (measured
-    # 0.064 um at dt = 25 s, 0.059 um at 12.5 s: the difference is set by
-    # the contact geometry's sensitivity, not by the step)
-    assert np.abs(big.positions - ref.positions).max() < 0.1
-    # (energies are not compared: growth applied after the last solve leaves
-    # the overlap of one whole step, 0.134 against 0.0021 pN um measured)
+    # positions agree to a small fraction of the shell R - Rc = 0.3 um
+    # (measured 0.024 um at dt = 25 s and 12.5 s, 0.026 um at 5 s: the
+    # difference is set by the contact geometry's sensitivity, not by the step)
+    assert np.abs(big.positions - ref.positions).max() < 0.05
+    # the implicit step grows before it solves, so its final state is relaxed
+    # at the final lengths: its energy is that of the quasi-static state
+    # (measured 0.002086 against 0.002144 pN um; growing after the solve
+    # left the overlap of one whole step, 0.134 pN um)
+    np.testing.assert_allclose(big.get_potential_energy(), ref.get_potential_energy(),
+                               rtol=0.1)
+
+
+def test_implicit_state_seen_by_observers_is_relaxed_at_the_new_lengths():
+    """Growth acts before the solve: after every step, forces at the state
+    balance the friction of the step's velocities to within ftol."""
+    x = [(-1.3, 0.0, 0.0), (1.3, 0.4, 0.0), (0.0, 1.5, 0.6)]
+    u = [(1, 0.1, 0), (1, -0.2, 0.1), (0.3, 1, 0)]
+    atoms = make_cells(x, u, [1.2, 1.8, 1.0], P, seed=4)
+    atoms.calc = BiofilmCalculator(P)
+    # relax the hard-core overlaps of the start first
+    OverdampedDynamics(atoms, 1.0, growth=False, noise=False, growth_speedup=300).run(300)
+    dyn = ImplicitDynamics(atoms, 60.0, growth_speedup=1.0, noise=False, ftol=1e-6)
+    worst = 0.0
+    for _ in range(40):  # 2400 s: divisions included
+        dyn.run(1)
+        F = atoms.get_forces()
+        v = atoms.get_velocities()
+        worst = max(worst, np.abs(F - P.eta0 * v).max())
+    assert dyn.ndivisions >= 1
+    # the translational residual of the solve at the recorded lengths
+    assert worst <= 1e-6
 
 
 def test_heun_with_growth_and_noise_runs_and_is_reproducible():
