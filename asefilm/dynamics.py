@@ -323,13 +323,23 @@ class OverdampedDynamics(MolecularDynamics):
             smax = speed.max()
             if smax > 0 and np.isfinite(smax):
                 dt = min(dt, 0.5 * self.max_displacement / smax)
+        if self.growth is not None and self.growth.elongation:
+            # growth moves the tips too: dL/dt = gamma (L + 4R/3), a division
+            # within the step must not push daughters into their neighbours
+            cells = species == CELL
+            if cells.any():
+                g = atoms.arrays["growth_rate"][cells]
+                rate = float(np.max(g * (L[cells] + 4.0 * self.params.R / 3.0)))
+                if rate > 0:
+                    dt = min(dt, self.max_displacement / rate)
         if dt < self.min_timestep:
             i = int(np.argmax(lam_i))
             raise SimulationUnstable(
                 f"step {self.nsteps} (t = {self.time:.6g} s): the stable step {dt:.3g} s fell "
                 f"below min_timestep = {self.min_timestep:.3g} s; agent {i} (cell id "
                 f"{int(atoms.arrays['cell_id'][i])}) has contact stiffness {K[i]:.3g} pN/um "
-                f"and the fastest point moves at {float(np.max(speed)):.3g} um/s "
+                f"and the fastest point moves at "
+                f"{float(np.max(speed)) if speed is not None and len(speed) else 0.0:.3g} um/s "
                 f"(overlaps deep in the hard core or forces out of bounds).")
         return dt
 

@@ -357,7 +357,8 @@ class HeunDynamics(_Scheme):
                     "tolerances, or lower min_timestep.")
             h = max(self.min_timestep, h * max(0.2, 0.9 * err ** -0.5))
         speed = step_displacements(n, vh, wh, 2.0 * lever, 1.0)
-        self._check(F1, M1, speed, h)
+        self._set_state(x0, u0)  # a failed check leaves the last good state
+        self._check(0.5 * (F0 + F1), 0.5 * (M0 + M1), speed, h)
         self._set_state(x0 + h * vh, _rotate(u0, h * wh))
         self.last_error = err
         if self.adaptive:
@@ -658,15 +659,15 @@ class ImplicitDynamics(_Scheme):
         # after a halved step, grow back by a factor 2 per step
         dt = self._clip_to_stop(self.dt if self._dt_next is None else min(self.dt, self._dt_next))
         halved = False
-        saved = self._save() if self.growth is not None else None
+        saved = self._save()
         while True:
             # growth and division over the step come first, so that the solve
             # relaxes the configuration of t + dt (lengths of t + dt: backward
             # Euler in the growth too); a retried step starts again from t
             ndiv = 0
+            if halved:  # a failed solve leaves its last iterate: start again from t
+                self._restore(saved)
             if self.growth is not None:
-                if halved:
-                    self._restore(saved)
                 ndiv = self.growth(atoms, self.time, dt)
             xf, xm = self._noise()
             x0 = atoms.positions.copy()
@@ -684,9 +685,7 @@ class ImplicitDynamics(_Scheme):
                 if ok and dmax <= self.max_displacement:
                     break
             if 0.5 * dt < self.min_timestep:
-                self._set_state(x0, u0)
-                if saved is not None:
-                    self._restore(saved)
+                self._restore(saved)
                 why = (f"the largest residual is {res:.3g} pN > ftol = {self.ftol:.3g} pN "
                        f"after {self.maxiter} iterations" if not ok else
                        f"a point moves {'farther than' if math.isinf(dmax) else f'{dmax:.3g} um >'}"
