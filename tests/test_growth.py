@@ -42,7 +42,7 @@ def test_volume_grows_exponentially_when_division_is_blocked():
     g = atoms.arrays["growth_rate"][0]
     dyn = OverdampedDynamics(atoms, 100.0, seed=0, growth=Growth(P, np.random.default_rng(0),
                              division=False), noise=False, growth_speedup=1e6)
-    dyn.run(60)
+    dyn.run_until(time=6000.0)  # steps of up to 100 s, shortened by the growth bound
     V0 = np.pi * P.R**2 * (4 * P.R / 3 + P.L0)
     V = np.pi * P.R**2 * (4 * P.R / 3 + atoms.arrays["length"][0])
     assert len(atoms) == 1

@@ -136,18 +136,117 @@ def _perp_unit(ax, ay, az):
     return px / nn, py / nn, pz / nn
 
 
+#: arms of one vertex held at once by :func:`angle_forces`; a vertex with
+#: more arms, or more than ``_MAX_RUN`` consecutive angles, is done in parts
+_MAX_ARMS = 32
+_MAX_RUN = 512
+
+# atan on [0, inf): Cephes ``atan`` (S. L. Moshier), a rational approximation
+# after reduction to |x| <= 0.66, peak relative error 1.8e-16 in float64
+_T3P8 = 2.41421356237309504880  # tan(3 pi/8)
+_MOREBITS = 6.123233995736765886130e-17  # pi/2 - fl(pi/2)
+_PIO2 = 1.57079632679489661923
+_PIO4 = 0.78539816339744830962
+
+
+@njit(**JIT)
+def _atan_nonneg(t):
+    """``atan(t)`` for ``t >= 0`` (rad), Cephes' rational approximation."""
+    if t > _T3P8:
+        y = _PIO2
+        t = -1.0 / t
+        mb = _MOREBITS
+    elif t <= 0.66:
+        y = 0.0
+        mb = 0.0
+    else:
+        y = _PIO4
+        t = (t - 1.0) / (t + 1.0)
+        mb = 0.5 * _MOREBITS
+    z = t * t
+    pz = ((((-8.750608600031904122785e-1 * z - 1.615753718733365076637e1) * z
+            - 7.500855792314704667340e1) * z - 1.228866684490136173410e2) * z
+          - 6.485021904942025371773e1)
+    qz = (((((z + 2.485846490142306297962e1) * z + 1.650270098316988542046e2) * z
+            + 4.328810604912902668951e2) * z + 4.853903996359136964868e2) * z
+          + 1.945506571482613964425e2)
+    return y + ((t * (z * pz / qz) + t) + mb)
+
+
+@njit(**JIT)
+def _angle_of(cs, sn):
+    """``atan2(sn, cs)`` in ``[0, pi]`` for ``sn >= 0`` (rad), within 2 ulp.
+
+    Near 0 and pi the result keeps the relative precision of ``sn``.
+    """
+    if cs > 0.0:
+        return _atan_nonneg(sn / cs)
+    if cs < 0.0:
+        return (math.pi - _atan_nonneg(sn / -cs)) + 2.0 * _MOREBITS
+    return _PIO2 if sn > 0.0 else 0.0
+
+
+@njit(**JIT)
+def _arm(x, i, j):
+    """The arm ``x_i - x_j`` (um), its unit vector and inverse length (1/um).
+
+    A zero arm has a zero unit vector and inverse length 0.
+    """
+    ax = x[i, 0] - x[j, 0]
+    ay = x[i, 1] - x[j, 1]
+    az = x[i, 2] - x[j, 2]
+    r = math.sqrt(ax * ax + ay * ay + az * az)
+    il = 1.0 / r if r > 0.0 else 0.0
+    return ax, ay, az, ax * il, ay * il, az * il, il
+
+
+@njit(**JIT)
+def _angle_between(ux, uy, uz, vx, vy, vz):
+    """Angle of unit vectors ``u``, ``v``: ``zeta``, ``cos zeta``, ``|v - cos u|``.
+
+    ``zeta = atan2(|v - (u.v) u|, u.v)``: the perpendicular part of ``v``
+    keeps full relative precision near 0 and pi, like ``|u x v|``.  Every
+    angle of this module goes through here, so the rest angles of a
+    prepared network and the angles of :func:`angle_forces` at the same
+    positions agree bit for bit (stress-free networks give exactly zero).
+    """
+    cs = ux * vx + uy * vy + uz * vz
+    wx = vx - cs * ux
+    wy = vy - cs * uy
+    wz = vz - cs * uz
+    sn = math.sqrt(wx * wx + wy * wy + wz * wz)
+    return _angle_of(cs, sn), cs, sn, wx, wy, wz
+
+
+@njit(**JIT)
+def _find(arms, na, i):
+    """Slot of atom ``i`` among ``arms[:na]``, or ``na`` when absent."""
+    for s in range(na):
+        if arms[s] == i:
+            return s
+    return na
+
+
 @dual
 def angle_forces(x, angles, rest, k, bounds, want_virial):
     """Harmonic bond angles ``k/2 (zeta - rest)^2``, zeta the angle i-j-k at j.
 
-    ``zeta = atan2(|a x b|, a . b)`` with ``a = x_i - x_j``, ``b = x_k - x_j``
-    is accurate at every angle.  The gradient is written with the unit
-    normal ``n = a x b/|a x b|`` of the plane of the angle,
-    ``d zeta/d x_i = -(n x a)/|a|^2``, ``d zeta/d x_k = -(b x n)/|b|^2``, so
-    near-collinear configurations (zeta near 0 or pi) give finite forces
-    and no NaN.  Exactly collinear, where zeta is not differentiable, a
-    fixed perpendicular of ``a`` serves as ``n`` for both arms: the forces
-    are then a one-sided derivative, still summing to zero with zero torque.
+    With unit arms ``u = a/|a|``, ``v = b/|b|`` (``a = x_i - x_j``,
+    ``b = x_k - x_j``) and ``w = v - (u.v) u``, ``zeta = atan2(|w|, u.v)``
+    is accurate at every angle (:func:`_angle_between`).  The gradient is
+    ``d zeta/d x_i = -(n x u)/|a|``, ``d zeta/d x_k = -(v x n)/|b|`` with the
+    unit normal ``n`` of the plane of the angle; ``n x u = w/|w|`` and
+    ``v x n = (u - (u.v) v)/|w|``, so near-collinear configurations (zeta
+    near 0 or pi) give finite forces and no NaN.  Exactly collinear
+    (``|w| <= 1e-14``), where zeta is not differentiable, a fixed
+    perpendicular of ``u`` serves as ``n`` for both arms: the forces are then
+    a one-sided derivative, still summing to zero with zero torque.  An
+    angle with a member on the vertex has the angle 0 and no force.
+
+    The angles are taken in runs of consecutive terms with the same vertex
+    (:func:`build_angles` sorts by vertex; any order is correct, sorted is
+    fast): the arms of a run are loaded, normalised and scattered once,
+    the angles of the run use only their unit vectors.
 
     Parameters
     ----------
@@ -177,98 +276,147 @@ def angle_forces(x, angles, rest, k, bounds, want_virial):
     third = 1.0 / 3.0
     for c in prange(nch):
         Ac = acc[c]
-        # the vertex's force and energy stay in registers while consecutive
-        # angles share it (build_angles sorts by vertex)
-        jc = -1
-        vx = 0.0
-        vy = 0.0
-        vz = 0.0
-        ve = 0.0
-        for t in range(bounds[c], bounds[c + 1]):
-            i = angles[t, 0]
-            j = angles[t, 1]
-            m = angles[t, 2]
-            if j != jc:
-                if jc >= 0:
-                    Ac[jc, 0] += vx
-                    Ac[jc, 1] += vy
-                    Ac[jc, 2] += vz
-                    Ac[jc, 3] += ve
-                jc = j
-                vx = 0.0
-                vy = 0.0
-                vz = 0.0
-                ve = 0.0
-            xj0 = x[j, 0]
-            xj1 = x[j, 1]
-            xj2 = x[j, 2]
-            ax = x[i, 0] - xj0
-            ay = x[i, 1] - xj1
-            az = x[i, 2] - xj2
-            bx = x[m, 0] - xj0
-            by = x[m, 1] - xj1
-            bz = x[m, 2] - xj2
-            a2 = ax * ax + ay * ay + az * az
-            b2 = bx * bx + by * by + bz * bz
-            cx = ay * bz - az * by
-            cy = az * bx - ax * bz
-            cz = ax * by - ay * bx
-            cn = math.sqrt(cx * cx + cy * cy + cz * cz)
-            dot = ax * bx + ay * by + az * bz
-            zeta = math.atan2(cn, dot)
-            s = zeta - rest[t]
-            e = 0.5 * k[t] * s * s
-            et = third * e
-            Ac[i, 3] += et
-            ve += et
-            Ac[m, 3] += et
-            if a2 == 0.0 or b2 == 0.0:
-                continue  # a member on the vertex: the angle is undefined
-            if cn > 1e-300 and cn > 1e-14 * math.sqrt(a2 * b2):
-                nx = cx / cn
-                ny = cy / cn
-                nz = cz / cn
-            else:
-                nx, ny, nz = _perp_unit(ax, ay, az)
-            # f_i = k s (n x a)/|a|^2 ; f_k = k s (b x n)/|b|^2
-            gi = k[t] * s / a2
-            gk = k[t] * s / b2
-            fix = gi * (ny * az - nz * ay)
-            fiy = gi * (nz * ax - nx * az)
-            fiz = gi * (nx * ay - ny * ax)
-            fkx = gk * (by * nz - bz * ny)
-            fky = gk * (bz * nx - bx * nz)
-            fkz = gk * (bx * ny - by * nx)
-            Ac[i, 0] += fix
-            Ac[i, 1] += fiy
-            Ac[i, 2] += fiz
-            Ac[m, 0] += fkx
-            Ac[m, 1] += fky
-            Ac[m, 2] += fkz
-            vx -= fix + fkx
-            vy -= fiy + fky
-            vz -= fiz + fkz
+        arms = np.empty(_MAX_ARMS, np.int64)
+        U = np.empty((_MAX_ARMS, 8))  # ax ay az ux uy uz 1/|a|, per arm of the run
+        Fa = np.empty((_MAX_ARMS, 4))  # fx fy fz e of the arms' ends
+        Wa = np.empty((_MAX_ARMS if want_virial else 0, 3, 3))
+        Wv = np.empty((3, 3))
+        slots = np.empty((_MAX_RUN, 2), np.int64)
+        t0 = bounds[c]
+        end = bounds[c + 1]
+        while t0 < end:
+            # a run of angles at the vertex j, their arms in slots 0..na-1
+            j = angles[t0, 1]
+            na = 0
+            t1 = t0
+            while t1 < end and t1 - t0 < _MAX_RUN and angles[t1, 1] == j:
+                p = _find(arms, na, angles[t1, 0])
+                if p == na:
+                    if na == _MAX_ARMS:
+                        break
+                    arms[na] = angles[t1, 0]
+                    na += 1
+                q = _find(arms, na, angles[t1, 2])
+                if q == na:
+                    if na == _MAX_ARMS:
+                        break
+                    arms[na] = angles[t1, 2]
+                    na += 1
+                slots[t1 - t0, 0] = p
+                slots[t1 - t0, 1] = q
+                t1 += 1
+            for s in range(na):
+                ax, ay, az, ux, uy, uz, il = _arm(x, arms[s], j)
+                U[s, 0] = ax
+                U[s, 1] = ay
+                U[s, 2] = az
+                U[s, 3] = ux
+                U[s, 4] = uy
+                U[s, 5] = uz
+                U[s, 6] = il
+                Fa[s, 0] = 0.0
+                Fa[s, 1] = 0.0
+                Fa[s, 2] = 0.0
+                Fa[s, 3] = 0.0
+                if want_virial:
+                    Wa[s] = 0.0
+            vx = 0.0
+            vy = 0.0
+            vz = 0.0
+            ve = 0.0
             if want_virial:
-                # centroid relative to the vertex: g = (a + b)/3
-                gx = (ax + bx) * third
-                gy = (ay + by) * third
-                gz = (az + bz) * third
-                ri = (gx - ax, gy - ay, gz - az)
-                rj = (gx, gy, gz)
-                rk = (gx - bx, gy - by, gz - bz)
-                fi = (fix, fiy, fiz)
-                fk = (fkx, fky, fkz)
-                fj = (-fix - fkx, -fiy - fky, -fiz - fkz)
-                for p in range(3):
-                    for q in range(3):
-                        Wb[c, i, p, q] += ri[p] * fi[q]
-                        Wb[c, j, p, q] += rj[p] * fj[q]
-                        Wb[c, m, p, q] += rk[p] * fk[q]
-        if jc >= 0:
-            Ac[jc, 0] += vx
-            Ac[jc, 1] += vy
-            Ac[jc, 2] += vz
-            Ac[jc, 3] += ve
+                Wv[:] = 0.0
+            for t in range(t0, t1):
+                p = slots[t - t0, 0]
+                q = slots[t - t0, 1]
+                ilp = U[p, 6]
+                ilq = U[q, 6]
+                ux = U[p, 3]
+                uy = U[p, 4]
+                uz = U[p, 5]
+                wx = U[q, 3]
+                wy = U[q, 4]
+                wz = U[q, 5]
+                if ilp == 0.0 or ilq == 0.0:
+                    # a member on the vertex: the angle is undefined, taken as 0
+                    s_ = 0.0 - rest[t]
+                    et = third * (0.5 * k[t] * s_ * s_)
+                    Fa[p, 3] += et
+                    Fa[q, 3] += et
+                    ve += et
+                    continue
+                zeta, cs, sn, px, py, pz = _angle_between(ux, uy, uz, wx, wy, wz)
+                s_ = zeta - rest[t]
+                et = third * (0.5 * k[t] * s_ * s_)
+                Fa[p, 3] += et
+                Fa[q, 3] += et
+                ve += et
+                h = k[t] * s_
+                if sn > 1e-14:
+                    # f_i = k s (n x u)/|a| = k s w/(|w| |a|); f_k = k s (u - cs v)/(|w| |b|)
+                    h /= sn
+                    gi = h * ilp
+                    gk = h * ilq
+                    fix = gi * px
+                    fiy = gi * py
+                    fiz = gi * pz
+                    fkx = gk * (ux - cs * wx)
+                    fky = gk * (uy - cs * wy)
+                    fkz = gk * (uz - cs * wz)
+                else:
+                    nx, ny, nz = _perp_unit(ux, uy, uz)
+                    gi = h * ilp
+                    gk = h * ilq
+                    fix = gi * (ny * uz - nz * uy)
+                    fiy = gi * (nz * ux - nx * uz)
+                    fiz = gi * (nx * uy - ny * ux)
+                    fkx = gk * (wy * nz - wz * ny)
+                    fky = gk * (wz * nx - wx * nz)
+                    fkz = gk * (wx * ny - wy * nx)
+                Fa[p, 0] += fix
+                Fa[p, 1] += fiy
+                Fa[p, 2] += fiz
+                Fa[q, 0] += fkx
+                Fa[q, 1] += fky
+                Fa[q, 2] += fkz
+                vx -= fix + fkx
+                vy -= fiy + fky
+                vz -= fiz + fkz
+                if want_virial:
+                    # centroid relative to the vertex: g = (a + b)/3
+                    gx = (U[p, 0] + U[q, 0]) * third
+                    gy = (U[p, 1] + U[q, 1]) * third
+                    gz = (U[p, 2] + U[q, 2]) * third
+                    ri = (gx - U[p, 0], gy - U[p, 1], gz - U[p, 2])
+                    rj = (gx, gy, gz)
+                    rk = (gx - U[q, 0], gy - U[q, 1], gz - U[q, 2])
+                    fi = (fix, fiy, fiz)
+                    fk = (fkx, fky, fkz)
+                    fj = (-fix - fkx, -fiy - fky, -fiz - fkz)
+                    for a in range(3):
+                        for b in range(3):
+                            Wa[p, a, b] += ri[a] * fi[b]
+                            Wv[a, b] += rj[a] * fj[b]
+                            Wa[q, a, b] += rk[a] * fk[b]
+            for s in range(na):
+                i = arms[s]
+                Ac[i, 0] += Fa[s, 0]
+                Ac[i, 1] += Fa[s, 1]
+                Ac[i, 2] += Fa[s, 2]
+                Ac[i, 3] += Fa[s, 3]
+                if want_virial:
+                    for a in range(3):
+                        for b in range(3):
+                            Wb[c, i, a, b] += Wa[s, a, b]
+            Ac[j, 0] += vx
+            Ac[j, 1] += vy
+            Ac[j, 2] += vz
+            Ac[j, 3] += ve
+            if want_virial:
+                for a in range(3):
+                    for b in range(3):
+                        Wb[c, j, a, b] += Wv[a, b]
+            t0 = t1
     E = np.empty(n)
     F = np.empty((n, 3))
     W = np.zeros((nv, 3, 3))
@@ -312,24 +460,20 @@ def bond_lengths(x, bonds):
 
 @njit(**JIT)
 def angle_values(x, angles):
-    """Angles i-j-k at the vertex j (A,) (rad), ``atan2(|a x b|, a.b)``."""
+    """Angles i-j-k at the vertex j (A,) (rad), exactly as :func:`angle_forces`.
+
+    ``atan2(|w|, u.v)`` of the unit arms (:func:`_angle_between`); 0 when a
+    member sits on the vertex.
+    """
     na = angles.shape[0]
     out = np.empty(na)
     for t in range(na):
-        i = angles[t, 0]
-        j = angles[t, 1]
-        m = angles[t, 2]
-        ax = x[i, 0] - x[j, 0]
-        ay = x[i, 1] - x[j, 1]
-        az = x[i, 2] - x[j, 2]
-        bx = x[m, 0] - x[j, 0]
-        by = x[m, 1] - x[j, 1]
-        bz = x[m, 2] - x[j, 2]
-        cx = ay * bz - az * by
-        cy = az * bx - ax * bz
-        cz = ax * by - ay * bx
-        out[t] = math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz),
-                            ax * bx + ay * by + az * bz)
+        _, _, _, ux, uy, uz, ilp = _arm(x, angles[t, 0], angles[t, 1])
+        _, _, _, vx, vy, vz, ilq = _arm(x, angles[t, 2], angles[t, 1])
+        if ilp == 0.0 or ilq == 0.0:
+            out[t] = 0.0
+        else:
+            out[t] = _angle_between(ux, uy, uz, vx, vy, vz)[0]
     return out
 
 
