@@ -6,6 +6,7 @@ import time
 import numpy as np
 
 from asefilm import H5MDWriter, OverdampedDynamics, write_extxyz
+from asefilm.integrators import ImplicitDynamics
 
 
 def parser(description, cells=60, gel_extent=16.0, speedup=1e3):
@@ -16,9 +17,16 @@ def parser(description, cells=60, gel_extent=16.0, speedup=1e3):
                     help="side of the gel box (um); see asefilm.scenes for its error")
     ap.add_argument("--growth-speedup", type=float, default=speedup,
                     help="c: ambient drag factor (time compression)")
-    ap.add_argument("--timestep", type=float, default=60.0, help="largest step (s)")
+    ap.add_argument("--scheme", choices=("implicit", "adaptive"), default="implicit",
+                    help="implicit: backward Euler (ImplicitDynamics), the fast choice in a "
+                         "gel; adaptive: the explicit default of OverdampedDynamics")
+    ap.add_argument("--timestep", type=float, default=30.0,
+                    help="step (implicit) or largest step (adaptive), s")
+    ap.add_argument("--ftol", type=float, default=1e-3,
+                    help="residual force of an implicit solve (pN)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--interval", type=int, default=200, help="steps between frames")
+    ap.add_argument("--interval", type=int, default=None,
+                    help="steps between frames (default: 10 implicit, 400 adaptive)")
     ap.add_argument("--outdir", default="runs", help="where trajectories go")
     return ap
 
@@ -28,12 +36,17 @@ def grow(atoms, name, args, callbacks=()):
     ``callbacks`` are step callbacks ``fn(dyn, t, dt)`` (e.g. a compression)."""
     os.makedirs(args.outdir, exist_ok=True)
     path = os.path.join(args.outdir, name + ".h5")
-    dyn = OverdampedDynamics(atoms, args.timestep, seed=args.seed,
-                             growth_speedup=args.growth_speedup)
+    if args.scheme == "implicit":
+        dyn = ImplicitDynamics(atoms, args.timestep, seed=args.seed, ftol=args.ftol,
+                               growth_speedup=args.growth_speedup)
+    else:
+        dyn = OverdampedDynamics(atoms, args.timestep, seed=args.seed,
+                                 growth_speedup=args.growth_speedup)
     dyn.callbacks.extend(callbacks)
     t0 = time.perf_counter()
     with H5MDWriter(path, dyn, mode="w", compression="gzip") as writer:
-        dyn.attach(writer, interval=args.interval)
+        interval = args.interval or (10 if args.scheme == "implicit" else 400)
+        dyn.attach(writer, interval=interval)
         reason = dyn.run_until(n_cells=args.cells)
         writer()
     wall = time.perf_counter() - t0
@@ -45,7 +58,9 @@ def grow(atoms, name, args, callbacks=()):
                  stresses=S)
     g = np.sqrt(np.maximum(np.linalg.eigvalsh(np.cov((x - x.mean(0)).T)), 0.0)) \
         if len(x) > 1 else np.zeros(3)
+    evals = f" ({dyn.nevaluations} force evaluations)" if hasattr(dyn, "nevaluations") else ""
     print(f"{name:28s} {dyn.n_cells:5d} cells  t = {dyn.time / 3600:5.2f} h  {dyn.nsteps:7d} steps"
+          f"{evals}"
           f"  wall {wall:7.1f} s  mean p = {p.mean():8.2f} Pa  gyration radii "
           f"{g[2]:.2f} {g[1]:.2f} {g[0]:.2f} um  ({reason}) -> {path}")
     return dyn

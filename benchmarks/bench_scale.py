@@ -1,0 +1,125 @@
+"""Scale: wall time and peak memory to grow a G-I biofilm from one cell.
+
+The issue's targets (2-core machine): 1,000 cells in under 15 minutes, 4,500
+cells in under 2 hours, memory under 8 GB, at the default settings for gel
+scenes (:class:`asefilm.integrators.ImplicitDynamics`, see README) in a
+100 kPa gel.
+
+    python benchmarks/bench_scale.py --cells 1000 --gel-extent 40
+    python benchmarks/bench_scale.py --smoke
+
+The gel region: ``--gel-extent`` (um, cube side).  Its error on the
+confinement is stated by :mod:`asefilm.scenes` (``0.6 (a/b)^3`` for a
+biofilm of radius ``a`` in a box of half-side ``b``); the table reports the
+final gyration radius and that estimate.  A progress line is printed every
+``--report`` cells; the run stops at ``--cells`` or after ``--max-wall``
+seconds (then the row says so).  Writes benchmarks/results/scale.json (or
+scale-smoke.json).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pathlib
+import resource
+import sys
+import time
+
+import numpy as np
+
+from asefilm import scenes
+from asefilm.integrators import ImplicitDynamics
+
+RESULTS = pathlib.Path(__file__).resolve().parent / "results"
+
+
+def peak_rss_mb():
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def run(cells, gel_extent, E_gel, timestep, ftol, speedup, seed, max_wall, report):
+    t0 = time.perf_counter()
+    atoms = scenes.embedded(seed=seed, gel_extent=gel_extent, E_gel=E_gel)
+    prep = time.perf_counter() - t0
+    ngel = int(np.sum(atoms.arrays["species"] == 1))
+    dyn = ImplicitDynamics(atoms, timestep, seed=seed, ftol=ftol, growth_speedup=speedup)
+    log = []
+    next_report = [report]
+
+    def progress(d):
+        if d.n_cells >= next_report[0]:
+            wall = time.perf_counter() - t1
+            log.append(dict(cells=d.n_cells, wall_s=wall, time_h=d.time / 3600,
+                            steps=d.nsteps, evaluations=d.nevaluations,
+                            peak_rss_mb=peak_rss_mb()))
+            print(f"  {d.n_cells:6d} cells  {wall:8.1f} s  t = {d.time / 3600:6.2f} h  "
+                  f"{d.nsteps:6d} steps  {d.nevaluations:8d} evaluations  "
+                  f"{peak_rss_mb():7.0f} MB", flush=True)
+            while next_report[0] <= d.n_cells:
+                next_report[0] += report
+        if time.perf_counter() - t1 > max_wall:
+            raise TimeoutError
+
+    t1 = time.perf_counter()
+    status = "done"
+    try:
+        dyn.run_until(n_cells=cells, callback=progress)
+    except TimeoutError:
+        status = f"stopped at --max-wall {max_wall:g} s"
+    wall = time.perf_counter() - t1
+    x = atoms.positions[atoms.arrays["species"] == 0]
+    rg = float(np.sqrt(((x - x.mean(0)) ** 2).sum(1).mean())) if len(x) > 1 else 0.0
+    a = rg * np.sqrt(5.0 / 3.0)  # radius of the uniform ball of that gyration radius
+    b = 0.5 * gel_extent
+    return dict(cells_target=cells, cells=dyn.n_cells, status=status, gel_particles=ngel,
+                gel_extent_um=gel_extent, E_gel_Pa=E_gel, timestep_s=timestep, ftol_pN=ftol,
+                growth_speedup=speedup, seed=seed, prepare_s=prep, wall_s=wall,
+                growth_time_h=dyn.time / 3600, steps=dyn.nsteps,
+                evaluations=dyn.nevaluations, peak_rss_mb=peak_rss_mb(),
+                gyration_radius_um=rg, boundary_error_estimate=0.6 * (a / b) ** 3,
+                progress=log)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cells", type=int, default=1000)
+    ap.add_argument("--gel-extent", type=float, default=40.0)
+    ap.add_argument("--E-gel", type=float, default=1e5)
+    ap.add_argument("--timestep", type=float, default=30.0)
+    ap.add_argument("--ftol", type=float, default=1e-3)
+    ap.add_argument("--growth-speedup", type=float, default=1e3)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--max-wall", type=float, default=7200.0)
+    ap.add_argument("--report", type=int, default=50, help="progress line every N cells")
+    ap.add_argument("--smoke", action="store_true", help="2 cells in a 10 um gel (seconds)")
+    a = ap.parse_args(argv)
+    if a.smoke:
+        a.cells, a.gel_extent, a.report, a.max_wall = 2, 10.0, 1, 120.0
+    row = run(a.cells, a.gel_extent, a.E_gel, a.timestep, a.ftol, a.growth_speedup, a.seed,
+              a.max_wall, a.report)
+    print(f"\nG-I, E_gel = {row['E_gel_Pa']:g} Pa, {row['gel_particles']} gel particles "
+          f"({row['gel_extent_um']:g} um box), implicit dt = {row['timestep_s']:g} s, "
+          f"ftol = {row['ftol_pN']:g} pN, c = {row['growth_speedup']:g}, "
+          f"threads = {os.environ.get('NUMBA_NUM_THREADS', 'all')}")
+    print(f"{'cells':>6s} {'wall s':>9s} {'growth h':>9s} {'steps':>7s} {'evals':>8s} "
+          f"{'peak MB':>8s} {'Rg um':>6s} {'box err':>7s}  status")
+    print(f"{row['cells']:6d} {row['wall_s']:9.1f} {row['growth_time_h']:9.2f} "
+          f"{row['steps']:7d} {row['evaluations']:8d} {row['peak_rss_mb']:8.0f} "
+          f"{row['gyration_radius_um']:6.2f} {100 * row['boundary_error_estimate']:6.1f}%  "
+          f"{row['status']}")
+    row["command"] = " ".join([os.path.basename(sys.executable)] + sys.argv)
+    RESULTS.mkdir(exist_ok=True)
+    out = RESULTS / ("scale-smoke.json" if a.smoke else "scale.json")
+    if not a.smoke and out.exists():
+        old = json.loads(out.read_text())
+        rows = [r for r in old.get("rows", []) if r.get("cells_target") != row["cells_target"]]
+    else:
+        rows = []
+    rows.append(row)
+    out.write_text(json.dumps({"rows": rows}, indent=1))
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()
