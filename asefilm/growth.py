@@ -49,6 +49,19 @@ class Growth:
         #: number of divisions so far
         self.ndivisions = 0
 
+    def get_state(self) -> dict:
+        """What a call changes besides the atoms (for a scheme that retries a
+        step): the division count and the generator with its state.
+        Subclasses with more state extend it."""
+        return {"ndivisions": self.ndivisions, "rng": self.rng,
+                "rng_state": self.rng.bit_generator.state}
+
+    def set_state(self, state: dict) -> None:
+        """Undo the calls made since :meth:`get_state` returned ``state``."""
+        self.ndivisions = state["ndivisions"]
+        self.rng = state["rng"]
+        self.rng.bit_generator.state = state["rng_state"]
+
     def __call__(self, atoms: Atoms, t: float, dt: float) -> int:
         """Grow cells of ``atoms`` from time ``t`` over ``dt``; return the number of divisions."""
         if not self.elongation:

@@ -635,23 +635,20 @@ class ImplicitDynamics(_Scheme):
     def _save(self):
         """What growth changes: the agents' arrays, info and the generator state."""
         atoms = self.atoms
-        rngs = [self.rng] if self.growth is None or self.growth.rng is self.rng else \
-            [self.rng, self.growth.rng]
         return ({k: v.copy() for k, v in atoms.arrays.items()}, dict(atoms.info),
-                [(g, g.bit_generator.state) for g in rngs],
-                None if self.growth is None else self.growth.ndivisions)
+                self.rng.bit_generator.state,
+                None if self.growth is None else self.growth.get_state())
 
     def _restore(self, saved):
-        arrays, info, states, ndiv = saved
+        arrays, info, state, gstate = saved
         atoms = self.atoms
         atoms.arrays.clear()
         atoms.arrays.update({k: v.copy() for k, v in arrays.items()})
         atoms.info.clear()
         atoms.info.update(info)
-        for g, state in states:
-            g.bit_generator.state = state
-        if self.growth is not None:
-            self.growth.ndivisions = ndiv
+        self.rng.bit_generator.state = state
+        if gstate is not None:
+            self.growth.set_state(gstate)
 
     def step(self):
         atoms = self.atoms

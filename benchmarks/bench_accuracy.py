@@ -216,6 +216,13 @@ class LineageGrowth(Growth):
         ids = atoms.arrays["cell_id"][atoms.arrays["species"] == CELL]
         self.lineage = {int(c): (f, 1) for f, c in enumerate(ids)}
 
+    def get_state(self):
+        return dict(super().get_state(), lineage=dict(self.lineage))
+
+    def set_state(self, state):
+        super().set_state(state)
+        self.lineage = dict(state["lineage"])
+
     def _divide(self, atoms, i, tdiv):
         founder, k = self.lineage.pop(int(atoms.arrays["cell_id"][i]))
         self.rng = np.random.default_rng([self.seed, 2, founder, k])

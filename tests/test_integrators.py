@@ -316,3 +316,30 @@ def test_implicit_failure_message():
                        r"after 1 iterations\. Raise maxiter or ftol, or lower min_timestep\.$"):
         dyn.run(1)
     np.testing.assert_array_equal(atoms.positions, cluster().positions)
+
+
+def test_retried_implicit_steps_undo_growth_and_divisions():
+    """A step that is halved restores the state of t (arrays, ids, generator,
+    division count) before growing again over the shorter step."""
+    x = [(-1.3, 0.0, 0.0), (1.3, 0.4, 0.0), (0.0, 1.5, 0.6)]
+    u = [(1, 0.1, 0), (1, -0.2, 0.1), (0.3, 1, 0)]
+    atoms = make_cells(x, u, [3.4, 3.5, 3.3], P, seed=4)
+    atoms.calc = BiofilmCalculator(P)
+    OverdampedDynamics(atoms, 1.0, growth=False, noise=False, growth_speedup=300).run(300)
+    growth = Growth(P, np.random.default_rng(3))
+    dyn = ImplicitDynamics(atoms, 600.0, growth=growth, growth_speedup=1.0, noise=False,
+                           ftol=1e-4, max_displacement=0.05)
+    halved = 0
+    for _ in range(6):
+        dyn.run(1)
+        halved += dyn.last_dt < 600.0
+    ids = atoms.arrays["cell_id"]
+    assert halved >= 1 and len(atoms) > 3
+    assert growth.ndivisions == dyn.ndivisions == len(atoms) - 3
+    assert len(set(ids.tolist())) == len(ids)
+    assert atoms.info["next_cell_id"] == 3 + 2 * dyn.ndivisions
+    # daughters' rates drawn once per division: the generator advanced exactly that far
+    ref = np.random.default_rng(3)
+    for _ in range(dyn.ndivisions):
+        ref.normal(size=2)
+    assert ref.bit_generator.state == growth.rng.bit_generator.state
