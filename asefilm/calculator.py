@@ -273,10 +273,7 @@ class BiofilmCalculator(Calculator):
                                   term_bounds(len(g.bonds), _numba.num_threads()), want_virial)
             add(gels, e, f, None, w)
         if G and "gel_angles" in terms and len(self.gel.angles):
-            from .kernels.gel import angle_forces, term_bounds
-            g = self.gel
-            e, f, w = angle_forces(len(g.angles), xs, g.angles, g.rest_angles, g.k_angle,
-                                   term_bounds(len(g.angles), _numba.num_threads()), want_virial)
+            e, f, w = self.gel.angle_terms(xs, want_virial)
             add(gels, e, f, None, w)
         if self._gel_k is not None and G:
             K[gels] += self._gel_k

@@ -52,8 +52,9 @@ import numpy as np
 
 from . import _numba
 from .agents import ARRAY_SPECS, GEL, SYMBOLS
-from .kernels.gel import (angle_forces, angle_values, bond_forces, bond_lengths,
-                          build_angles, relax_soft_spheres, term_bounds)
+from .kernels import gel as _gel_kernels
+from .kernels.gel import (angle_values, bond_forces, bond_lengths, build_angles,
+                          group_angles, group_bounds, relax_soft_spheres, term_bounds)
 from .parameters import ParameterError, RangeChecked, _meta
 
 __all__ = ["GelParameters", "GelNetwork", "Cylinder", "prepare_gel",
@@ -274,7 +275,11 @@ class GelNetwork:
     rest_lengths : (B,) float64, um
     k_bond : (B,) float64, pN/um
     angles : (A, 3) int64
-        ``i, j, k`` with the vertex ``j``.
+        ``i, j, k`` with the vertex ``j``, sorted by vertex for speed
+        (:func:`asefilm.kernels.gel.build_angles` sorts them).  The topology
+        is never modified in place: the angles' grouping by vertex is
+        derived once and kept (:attr:`angle_groups`); replace the array
+        (``dataclasses.replace``) to change it.
     rest_angles : (A,) float64, rad
     k_angle : (A,) float64, pN um/rad^2
     anchored : (G,) bool
@@ -299,10 +304,45 @@ class GelNetwork:
     extent: tuple
     substrate: bool = False
     seed: int = 0
+    _groups: tuple = field(default=None, init=False, repr=False, compare=False)
 
     @property
     def n_particles(self) -> int:
         return int(self.positions.shape[0])
+
+    @property
+    def angle_groups(self) -> tuple:
+        """The angles grouped by vertex, :func:`asefilm.kernels.gel.group_angles`.
+
+        Derived from :attr:`angles` on first use and kept while the same
+        array is the network's angles.
+        """
+        cached = self._groups
+        if cached is None or cached[0] is not self.angles:
+            a = np.ascontiguousarray(self.angles, dtype=np.int64).reshape(-1, 3)
+            cached = (self.angles, group_angles(a))
+            self._groups = cached
+        return cached[1]
+
+    def angle_terms(self, positions, want_virial=False):
+        """Energies, forces and virials of the angle term alone (kernel arrays).
+
+        Parameters
+        ----------
+        positions : (G, 3) float64 ndarray, um
+            C-contiguous gel positions (not checked: the calculator's hot path).
+        want_virial : bool
+
+        Returns
+        -------
+        energies (G,) pN um, forces (G, 3) pN, virials (G, 3, 3) pN um
+        (shape (0, 3, 3) unless ``want_virial``):
+        :func:`asefilm.kernels.gel.angle_forces`.
+        """
+        groups = self.angle_groups
+        bounds = group_bounds(groups[3], _numba.num_threads())
+        return _gel_kernels.angle_forces(len(self.angles), positions, self.rest_angles,
+                                         self.k_angle, *groups, bounds, want_virial)
 
     def compute(self, positions=None, *, want_virial=False, terms=("bonds", "angles")):
         """Energies, forces and virials of the network at ``positions``.
@@ -341,8 +381,7 @@ class GelNetwork:
             if want_virial:
                 W += w
         if "angles" in terms and len(self.angles):
-            e, f, w = angle_forces(G + len(self.angles) // 8, x, self.angles, self.rest_angles,
-                                   self.k_angle, term_bounds(len(self.angles), nth), want_virial)
+            e, f, w = self.angle_terms(x, want_virial)
             E += e
             F += f
             if want_virial:

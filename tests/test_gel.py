@@ -1,4 +1,5 @@
 """Gel network: kernels (finite differences, Newton, virial), preparation, errors."""
+import dataclasses
 import math
 import re
 
@@ -9,7 +10,8 @@ from asefilm import ParameterError
 from asefilm.agents import ARRAY_SPECS, GEL
 from asefilm.gel import (Cylinder, GelParameters, biaxial_compression, bond_stiffness_for,
                          prepare_gel)
-from asefilm.kernels.gel import angle_forces, angle_values, bond_forces, term_bounds
+from asefilm.kernels.gel import (angle_forces, angle_values, bond_forces, group_angles,
+                                 group_bounds, term_bounds)
 
 RNG_SEED = 20240617
 
@@ -28,12 +30,74 @@ def angle_energy_ref(x, angles, rest, k):
     return float(np.sum(0.5 * k * (z - rest) ** 2))
 
 
+def angle_terms_ref(x, angles, rest, k):
+    """Per-term angle energies, forces and centroid virials (readable numpy).
+
+    ``zeta = atan2(|a x b|, a.b)``, ``f_i = k s (n x a)/|a|^2``,
+    ``f_k = k s (b x n)/|b|^2``, ``n = a x b/|a x b|`` (no exactly collinear
+    angle), and the arrays of the formulas for the error bound of
+    :func:`assert_matches_ref`.
+    """
+    i, j, m = angles.T
+    a = x[i] - x[j]
+    b = x[m] - x[j]
+    c = np.cross(a, b)
+    cn = np.linalg.norm(c, axis=1)
+    zeta = np.arctan2(cn, np.sum(a * b, axis=1))
+    s = zeta - rest
+    n = c / cn[:, None]
+    fi = (k * s / np.sum(a * a, axis=1))[:, None] * np.cross(n, a)
+    fk = (k * s / np.sum(b * b, axis=1))[:, None] * np.cross(b, n)
+    fj = -(fi + fk)
+    g = (a + b) / 3.0
+    E = np.zeros(len(x))
+    F = np.zeros((len(x), 3))
+    W = np.zeros((len(x), 3, 3))
+    for idx, f, r in ((i, fi, g - a), (j, fj, g), (m, fk, g - b)):
+        np.add.at(E, idx, 0.5 * k * s * s / 3.0)
+        np.add.at(F, idx, f)
+        np.add.at(W, idx, r[:, :, None] * f[:, None, :])
+    la = np.linalg.norm(a, axis=1)
+    lb = np.linalg.norm(b, axis=1)
+    return E, F, W, dict(s=s, sin=np.sin(zeta), lmin=np.minimum(la, lb),
+                         lmax=np.maximum(la, lb))
+
+
+def assert_matches_ref(got, x, angles, rest, k):
+    """Energies, forces and virials against :func:`angle_terms_ref`, to round-off.
+
+    Both angles are within c eps (absolute) of the exact angle and both force
+    directions ``(v - cos u)/sin`` and ``n x u`` within c eps/sin; with c = 16
+    (a few roundings in each, with margin) a term's force differs by at most
+    ``c eps k (1 + |s|/sin)/|a|``, its energy share by ``c eps k |s| (1 + |s|)``
+    and its virial share by ``|r| dF + c eps |r| |f|``; the bounds add up
+    over the terms of each particle.
+    """
+    E0, F0, W0, q = angle_terms_ref(x, angles, rest, k)
+    E, F, W = got
+    c = 16 * np.finfo(float).eps
+    df = c * k * (1 + np.abs(q["s"]) / q["sin"]) / q["lmin"]
+    de = c * k * np.abs(q["s"]) * (1 + np.abs(q["s"]))
+    f = k * np.abs(q["s"]) / (q["lmin"] * q["sin"])
+    dw = q["lmax"] * (df + c * f)
+    bounds = [np.zeros(len(x)) for _ in range(3)]
+    for idx, mult in ((angles[:, 0], 1), (angles[:, 1], 2), (angles[:, 2], 1)):
+        for bnd, d in zip(bounds, (de, df, dw)):
+            np.add.at(bnd, idx, mult * d)
+    assert np.all(np.abs(E - E0) <= bounds[0])
+    assert np.all(np.linalg.norm(F - F0, axis=1) <= bounds[1])
+    if len(W):
+        assert np.all(np.abs(W - W0).max(axis=(1, 2)) <= bounds[2])
+
+
 def run_bonds(x, bonds, rest, k, nch=1, virial=False):
     return bond_forces.serial(x, bonds, rest, k, term_bounds(len(bonds), nch), virial)
 
 
-def run_angles(x, angles, rest, k, nch=1, virial=False):
-    return angle_forces.serial(x, angles, rest, k, term_bounds(len(angles), nch), virial)
+def run_angles(x, angles, rest, k, nch=1, virial=False, parallel=False):
+    groups = group_angles(angles)
+    kernel = angle_forces.parallel if parallel else angle_forces.serial
+    return kernel(x, rest, k, *groups, group_bounds(groups[3], nch), virial)
 
 
 def energy_fn(kind, topo, rest, k):
@@ -176,6 +240,93 @@ def test_thread_chunks_give_the_same_sums(kind):
         np.testing.assert_allclose(p, q, rtol=1e-12, atol=1e-14)
 
 
+def test_angle_groups_cover_every_angle_once():
+    rng = np.random.default_rng(RNG_SEED + 4)
+    # a vertex with 40 arms (780 angles: more arms and angles than one group
+    # holds), then random angles in random order, with repeated members
+    star = np.array([[p, 0, q] for p in range(1, 41) for q in range(p + 1, 41)], np.int64)
+    other = np.array([rng.choice(60, 3, replace=False) for _ in range(300)], np.int64)
+    other[:20, 2] = other[:20, 0]  # i == k
+    angles = np.concatenate([star, other])
+    vertex, arm_ptr, arms, angle_ptr, slots = group_angles(angles)
+    assert angle_ptr[0] == 0 and angle_ptr[-1] == len(angles) and arm_ptr[-1] == len(arms)
+    assert np.all(np.diff(angle_ptr) >= 1) and np.all(np.diff(angle_ptr) <= 256)
+    assert np.all(np.diff(arm_ptr) >= 1) and np.all(np.diff(arm_ptr) <= 32)
+    assert np.searchsorted(angle_ptr, len(star)) >= 4  # the star is split
+    g = np.repeat(np.arange(len(vertex)), np.diff(angle_ptr))
+    np.testing.assert_array_equal(vertex[g], angles[:, 1])
+    np.testing.assert_array_equal(arms[arm_ptr[g] + slots[:, 0]], angles[:, 0])
+    np.testing.assert_array_equal(arms[arm_ptr[g] + slots[:, 1]], angles[:, 2])
+    # arms are distinct within a group
+    for h in range(len(vertex)):
+        a = arms[arm_ptr[h]:arm_ptr[h + 1]]
+        assert len(np.unique(a)) == len(a)
+
+
+def test_angle_kernel_equals_the_per_term_reference():
+    rng = np.random.default_rng(RNG_SEED + 5)
+    star = np.array([[p, 0, q] for p in range(1, 41) for q in range(p + 1, 41)], np.int64)
+    x = rng.normal(size=(60, 3))
+    angles = np.concatenate([star, np.array([rng.choice(60, 3, replace=False)
+                                             for _ in range(300)], np.int64)])
+    rest = rng.uniform(0.3, 3.0, len(angles))
+    k = rng.uniform(0.5, 2.0, len(angles))
+    for nch, parallel in ((1, False), (3, False), (2, True)):
+        got = run_angles(x, angles, rest, k, nch, True, parallel)
+        assert_matches_ref(got, x, angles, rest, k)
+        # the forces do not depend on whether the virials are asked for
+        np.testing.assert_array_equal(run_angles(x, angles, rest, k, nch, False, parallel)[1],
+                                      got[1])
+
+
+def test_member_on_the_vertex_gives_angle_zero_and_no_force():
+    rng = np.random.default_rng(RNG_SEED + 6)
+    x = rng.normal(size=(6, 3))
+    x[1] = x[0]  # atom 1 sits on the vertex 0
+    angles = np.array([[1, 0, 2], [2, 0, 3], [3, 0, 4], [1, 0, 1]], np.int64)
+    rest = np.array([1.0, 1.2, 2.0, 0.5])
+    k = np.array([2.0, 1.0, 1.5, 1.0])
+    E, F, _ = run_angles(x, angles, rest, k)
+    np.testing.assert_array_equal(angle_values(x, angles)[[0, 3]], 0.0)
+    # the two angles with atom 1 count with zeta = 0 and push on nobody
+    E1, F1, _ = run_angles(x, angles[1:3], rest[1:3], k[1:3])
+    assert E.sum() == pytest.approx(E1.sum() + 0.5 * 2.0 * 1.0 + 0.5 * 1.0 * 0.25, rel=1e-14)
+    np.testing.assert_allclose(F, F1, rtol=0, atol=1e-15 * np.abs(F1).max())
+    assert np.all(F[1] == 0.0)
+
+
+def test_angle_values_are_exact_to_a_few_ulp():
+    if np.finfo(np.longdouble).eps > 1e-18:
+        pytest.skip("needs an extended-precision long double for the reference")
+    rng = np.random.default_rng(RNG_SEED + 7)
+    n = 20000
+    z = np.concatenate([rng.uniform(0, math.pi, n), 10 ** rng.uniform(-12, -1, n),
+                        math.pi - 10 ** rng.uniform(-12, -1, n),
+                        math.pi / 2 + rng.uniform(-1e-3, 1e-3, n)])
+    u = rng.normal(size=(len(z), 3))
+    u /= np.linalg.norm(u, axis=1)[:, None]
+    p = np.cross(u, rng.normal(size=(len(z), 3)))
+    p /= np.linalg.norm(p, axis=1)[:, None]
+    lengths = rng.uniform(0.5, 2.0, (len(z), 2))
+    j = rng.normal(size=(len(z), 3))
+    x = np.concatenate([j, j + lengths[:, :1] * u,
+                        j + lengths[:, 1:] * (np.cos(z)[:, None] * u + np.sin(z)[:, None] * p)])
+    N = len(z)
+    angles = np.stack([np.arange(N) + N, np.arange(N), np.arange(N) + 2 * N], 1)
+    got = angle_values(x, angles)
+    # reference: the exact angle of the arms as rounded, 2 atan2(|a^ - b^|, |a^ + b^|)
+    # in extended precision (the arms and their unit vectors are formed as in the kernel)
+    def unit(arm):  # as the kernel rounds it: arm * (1/|arm|)
+        r = np.sqrt(arm[:, 0] * arm[:, 0] + arm[:, 1] * arm[:, 1] + arm[:, 2] * arm[:, 2])
+        return (arm * (1.0 / r)[:, None]).astype(np.longdouble)
+    ua = unit(x[N:2 * N] - x[:N])
+    ub = unit(x[2 * N:] - x[:N])
+    ref = 2 * np.arctan2(np.sqrt(((ua - ub) ** 2).sum(1)), np.sqrt(((ua + ub) ** 2).sum(1)))
+    ulp = np.abs(got.astype(np.longdouble) - ref) / np.spacing(ref.astype(float))
+    # sqrt and the rational function (1 ulp) and some ten roundings: 8 ulp
+    assert float(ulp.max()) <= 8.0
+
+
 # -------------------------------------------------------------- preparation
 @pytest.fixture(scope="module")
 def block():
@@ -209,6 +360,24 @@ def test_preparation_is_stress_free(block):
     assert len(block.angles) > 0
     assert np.all(block.rest_lengths < block.params.bond_cutoff)
     assert block.rest_lengths.min() > 0.7 * block.params.packing_diameter
+
+
+def test_network_angles_match_the_reference_at_strained_positions(block):
+    rng = np.random.default_rng(RNG_SEED + 8)
+    x = block.positions + rng.normal(scale=0.05, size=block.positions.shape)
+    r = block.compute(x, want_virial=True, terms=("angles",))
+    assert_matches_ref((r["energies"], r["forces"], r["virials"]), x, block.angles,
+                       block.rest_angles, block.k_angle)
+    # the vertex groups are derived once, and again when the angles are replaced
+    assert block.angle_groups is block.angle_groups
+    order = rng.permutation(len(block.angles))
+    shuffled = dataclasses.replace(block, angles=block.angles[order],
+                                   rest_angles=block.rest_angles[order],
+                                   k_angle=block.k_angle[order])
+    assert len(shuffled.angle_groups[0]) > len(block.angle_groups[0])
+    s = shuffled.compute(x, want_virial=True, terms=("angles",))
+    assert_matches_ref((s["energies"], s["forces"], s["virials"]), x, block.angles,
+                       block.rest_angles, block.k_angle)
 
 
 def test_preparation_is_deterministic_for_a_seed(block):

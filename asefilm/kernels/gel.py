@@ -18,7 +18,9 @@ Kernels take arrays and return arrays.  Terms are split into ``bounds``
 ranges, one per thread, each with a private accumulation buffer (one
 record ``fx fy fz e`` per agent, a single cache line) that is summed in a
 second pass, so the parallel variants are race-free.  The angle kernel
-keeps the vertex's force in registers along a run of angles that share it.
+works vertex by vertex on angles grouped by :func:`group_angles` (ranges of
+groups per thread, :func:`group_bounds`): each arm of a vertex is
+normalised, and its force scattered, once.
 """
 import math
 
@@ -136,54 +138,24 @@ def _perp_unit(ax, ay, az):
     return px / nn, py / nn, pz / nn
 
 
-#: arms of one vertex held at once by :func:`angle_forces`; a vertex with
-#: more arms, or more than ``_MAX_RUN`` consecutive angles, is done in parts
+#: most arms in one vertex group (slots are int8); a vertex with more arms,
+#: or more than ``_MAX_GROUP`` angles, is split into several groups
 _MAX_ARMS = 32
-_MAX_RUN = 512
+_MAX_GROUP = 256
+#: angles and arms of the groups evaluated together by :func:`angle_forces`
+_BATCH = 256
+_BATCH_ARMS = 256
 
-# atan on [0, inf): Cephes ``atan`` (S. L. Moshier), a rational approximation
-# after reduction to |x| <= 0.66, peak relative error 1.8e-16 in float64
-_T3P8 = 2.41421356237309504880  # tan(3 pi/8)
-_MOREBITS = 6.123233995736765886130e-17  # pi/2 - fl(pi/2)
-_PIO2 = 1.57079632679489661923
-_PIO4 = 0.78539816339744830962
-
-
-@njit(**JIT)
-def _atan_nonneg(t):
-    """``atan(t)`` for ``t >= 0`` (rad), Cephes' rational approximation."""
-    if t > _T3P8:
-        y = _PIO2
-        t = -1.0 / t
-        mb = _MOREBITS
-    elif t <= 0.66:
-        y = 0.0
-        mb = 0.0
-    else:
-        y = _PIO4
-        t = (t - 1.0) / (t + 1.0)
-        mb = 0.5 * _MOREBITS
-    z = t * t
-    pz = ((((-8.750608600031904122785e-1 * z - 1.615753718733365076637e1) * z
-            - 7.500855792314704667340e1) * z - 1.228866684490136173410e2) * z
-          - 6.485021904942025371773e1)
-    qz = (((((z + 2.485846490142306297962e1) * z + 1.650270098316988542046e2) * z
-            + 4.328810604912902668951e2) * z + 4.853903996359136964868e2) * z
-          + 1.945506571482613964425e2)
-    return y + ((t * (z * pz / qz) + t) + mb)
-
-
-@njit(**JIT)
-def _angle_of(cs, sn):
-    """``atan2(sn, cs)`` in ``[0, pi]`` for ``sn >= 0`` (rad), within 2 ulp.
-
-    Near 0 and pi the result keeps the relative precision of ``sn``.
-    """
-    if cs > 0.0:
-        return _atan_nonneg(sn / cs)
-    if cs < 0.0:
-        return (math.pi - _atan_nonneg(sn / -cs)) + 2.0 * _MOREBITS
-    return _PIO2 if sn > 0.0 else 0.0
+# atan(t) = t + t z P(z)/Q(z), z = t^2, for 0 <= t <= 0.66: Cephes ``atan``
+# (S. L. Moshier), peak relative error 1.8e-16 in float64
+_P4, _P3, _P2, _P1, _P0 = (-8.750608600031904122785e-1, -1.615753718733365076637e1,
+                           -7.500855792314704667340e1, -1.228866684490136173410e2,
+                           -6.485021904942025371773e1)
+_Q4, _Q3, _Q2, _Q1, _Q0 = (2.485846490142306297962e1, 1.650270098316988542046e2,
+                           4.328810604912902668951e2, 4.853903996359136964868e2,
+                           1.945506571482613964425e2)
+#: below this ``sin(zeta)`` an angle is treated as exactly collinear
+_COLLINEAR = 1e-14
 
 
 @njit(**JIT)
@@ -201,65 +173,266 @@ def _arm(x, i, j):
 
 
 @njit(**JIT)
-def _angle_between(ux, uy, uz, vx, vy, vz):
-    """Angle of unit vectors ``u``, ``v``: ``zeta``, ``cos zeta``, ``|v - cos u|``.
+def _zeta(ux, uy, uz, vx, vy, vz):
+    """Angle between unit vectors: ``zeta`` (rad), ``cos zeta``, ``1/sin zeta``.
 
-    ``zeta = atan2(|v - (u.v) u|, u.v)``: the perpendicular part of ``v``
-    keeps full relative precision near 0 and pi, like ``|u x v|``.  Every
-    angle of this module goes through here, so the rest angles of a
-    prepared network and the angles of :func:`angle_forces` at the same
-    positions agree bit for bit (stress-free networks give exactly zero).
+    Kahan's half-angle form: ``|u - v| = 2 sin(zeta/2)`` and
+    ``|u + v| = 2 cos(zeta/2)`` have full relative precision at every angle,
+    and ``t = lo/(2 + hi) = tan(zeta_r/4)`` (``lo, hi`` the smaller and larger
+    of the two, ``zeta_r = min(zeta, pi - zeta)``) lies in ``[0, tan(pi/8)]``,
+    where one rational function gives ``atan`` to 1 ulp.  The rational
+    function and ``1/sin zeta = 2/(|u - v| |u + v|)`` share one division;
+    ``zeta`` is within a few ulp of the exact angle of ``u`` and ``v`` at
+    every angle (relative to ``zeta`` near 0).
+    ``1/sin zeta`` is 0 below :data:`_COLLINEAR`.  No branch: the function
+    is inlined into the vectorised loop of :func:`_angle_batch`, and every
+    angle of this module goes through it, so the rest angles of a prepared
+    network and the angles of :func:`angle_forces` at the same positions
+    agree bit for bit.
     """
     cs = ux * vx + uy * vy + uz * vz
-    wx = vx - cs * ux
-    wy = vy - cs * uy
-    wz = vz - cs * uz
-    sn = math.sqrt(wx * wx + wy * wy + wz * wz)
-    return _angle_of(cs, sn), cs, sn, wx, wy, wz
+    dx = ux - vx
+    dy = uy - vy
+    dz = uz - vz
+    ex = ux + vx
+    ey = uy + vy
+    ez = uz + vz
+    d = math.sqrt(dx * dx + dy * dy + dz * dz)
+    e = math.sqrt(ex * ex + ey * ey + ez * ez)
+    sn = 0.5 * d * e
+    lo = min(d, e)
+    hi = max(d, e)
+    # atan(lo/D) = (lo/D)(1 + z P(z)/Q(z)), z = lo^2/D^2: homogeneous in (lo^2, D^2)
+    D = 2.0 + hi
+    a = lo * lo
+    b = D * D
+    b2 = b * b
+    b3 = b2 * b
+    b4 = b2 * b2
+    pt = (((_P4 * a + _P3 * b) * a + _P2 * b2) * a + _P1 * b3) * a + _P0 * b4
+    qt = ((((a + _Q4 * b) * a + _Q3 * b2) * a + _Q2 * b3) * a + _Q1 * b4) * a + _Q0 * (b4 * b)
+    regular = sn > _COLLINEAR
+    sns = sn if regular else 1.0
+    dq = D * qt
+    r = 1.0 / (dq * sns)
+    zr = 4.0 * (lo * (qt + a * pt) * sns * r)
+    pzr = math.pi - zr
+    zeta = zr if d < e else pzr
+    isn = dq * r
+    isn = isn if regular else 0.0
+    return zeta, cs, isn
 
 
 @njit(**JIT)
-def _find(arms, na, i):
-    """Slot of atom ``i`` among ``arms[:na]``, or ``na`` when absent."""
+def _angle_batch(P, rest, k, nr, out, zero_arms):
+    """Energies and arm forces of ``nr`` angles from their unit arms (vectorised).
+
+    ``P[0:3, r]``, ``P[3:6, r]``: unit arms ``u``, ``v`` of angle ``r``;
+    ``rest``, ``k``: its rest angle and stiffness.  Fills ``out[0:3, r] =
+    k s (v - cs u)/sin`` and ``out[3:6, r] = k s (u - cs v)/sin`` (``s = zeta
+    - rest``; the forces on the two ends times their arm lengths),
+    ``out[6, r]`` a third of the energy and ``out[7, r] = 1/sin zeta``, 0 for
+    a collinear angle (the forces are then left to the caller).  With
+    ``zero_arms`` an angle with a zero arm has the angle 0 and no force.
+    """
+    third = 1.0 / 3.0
+    for r in range(nr):
+        ux = P[0, r]
+        uy = P[1, r]
+        uz = P[2, r]
+        vx = P[3, r]
+        vy = P[4, r]
+        vz = P[5, r]
+        zeta, cs, isn = _zeta(ux, uy, uz, vx, vy, vz)
+        if zero_arms:
+            ok = (ux * ux + uy * uy + uz * uz > 0.0) & (vx * vx + vy * vy + vz * vz > 0.0)
+            zeta = zeta if ok else 0.0
+            isn = isn if ok else 1.0
+        s = zeta - rest[r]
+        kk = k[r]
+        out[6, r] = third * (0.5 * kk * s * s)
+        h = kk * s * isn
+        if zero_arms:
+            h = h if ok else 0.0
+        out[0, r] = h * (vx - cs * ux)
+        out[1, r] = h * (vy - cs * uy)
+        out[2, r] = h * (vz - cs * uz)
+        out[3, r] = h * (ux - cs * vx)
+        out[4, r] = h * (uy - cs * vy)
+        out[5, r] = h * (uz - cs * vz)
+        out[7, r] = isn
+
+
+@njit(**JIT)
+def _next_group(angles, t, loc, slots):
+    """The group of angles that starts at ``t``: its arms into ``loc``, ``slots`` filled.
+
+    Returns the end of the group and its number of arms.
+    """
+    A = angles.shape[0]
+    j = angles[t, 1]
+    na = 0
+    t0 = t
+    while t < A and angles[t, 1] == j and t - t0 < _MAX_GROUP:
+        i = angles[t, 0]
+        m = angles[t, 2]
+        p = 0
+        while p < na and loc[p] != i:
+            p += 1
+        q = 0
+        while q < na and loc[q] != m:
+            q += 1
+        new = 0
+        if p == na:
+            new += 1
+        if q == na and m != i:
+            new += 1
+        if na + new > _MAX_ARMS:
+            break
+        if p == na:
+            loc[na] = i
+            na += 1
+        q = 0
+        while q < na and loc[q] != m:
+            q += 1
+        if q == na:
+            loc[na] = m
+            na += 1
+        slots[t, 0] = p
+        slots[t, 1] = q
+        t += 1
+    return t, na
+
+
+@njit(**JIT)
+def group_angles(angles):
+    """Group angles by vertex: the vertex-major (CSR) form of :func:`angle_forces`.
+
+    A group is a run of consecutive angles with the same vertex, at most
+    ``_MAX_GROUP`` angles on at most ``_MAX_ARMS`` distinct arms; angles
+    sorted by vertex (:func:`build_angles`) give one group per vertex.  Any
+    order is valid; the angles are never reordered, so the rest angles and
+    stiffnesses keep their indices.
+
+    Parameters
+    ----------
+    angles : (A, 3) int64
+        Atom indices ``i, j, k``; ``j`` is the vertex.
+
+    Returns
+    -------
+    vertex : (R,) int64
+        Vertex of each group.
+    arm_ptr : (R+1,) int64
+        Group ``g`` has the arms ``arms[arm_ptr[g]:arm_ptr[g+1]]``.
+    arms : (M,) int64
+        Atom at the end of each arm.
+    angle_ptr : (R+1,) int64
+        Group ``g`` has the angles ``angle_ptr[g]:angle_ptr[g+1]``.
+    slots : (A, 2) int8
+        Arms of angle ``t`` in its group: ``i = arms[arm_ptr[g] + slots[t, 0]]``,
+        ``k = arms[arm_ptr[g] + slots[t, 1]]``.
+    """
+    A = angles.shape[0]
+    slots = np.empty((A, 2), np.int8)
+    loc = np.empty(_MAX_ARMS, np.int64)
+    # count, then fill: no array larger than the result
+    ng = 0
+    na = 0
+    t = 0
+    while t < A:
+        t, m = _next_group(angles, t, loc, slots)
+        ng += 1
+        na += m
+    vertex = np.empty(ng, np.int64)
+    arm_ptr = np.zeros(ng + 1, np.int64)
+    angle_ptr = np.zeros(ng + 1, np.int64)
+    arms = np.empty(na, np.int64)
+    g = 0
+    t = 0
+    while t < A:
+        vertex[g] = angles[t, 1]
+        t, m = _next_group(angles, t, loc, slots)
+        arms[arm_ptr[g]:arm_ptr[g] + m] = loc[:m]
+        arm_ptr[g + 1] = arm_ptr[g] + m
+        angle_ptr[g + 1] = t
+        g += 1
+    return vertex, arm_ptr, arms, angle_ptr, slots
+
+
+def group_bounds(angle_ptr, nchunks: int) -> np.ndarray:
+    """Split vertex groups into ``nchunks`` ranges of about equal angle counts.
+
+    Returns (nchunks+1,) int64 group indices, from 0 to the number of groups.
+    """
+    nchunks = max(1, int(nchunks))
+    ng = len(angle_ptr) - 1
+    cuts = np.linspace(0, angle_ptr[-1], nchunks + 1)
+    b = np.searchsorted(angle_ptr, cuts).astype(np.int64)
+    b[0] = 0
+    b[-1] = ng
+    return np.minimum(b, ng)
+
+
+@njit(**JIT)
+def _unit_arms(U, Fa, na):
+    """Unit vectors and inverse lengths of the arms ``U[4:7, :na]`` (vectorised).
+
+    Fills ``U[0:3]`` (zero for a zero arm, as :func:`_arm`), ``U[3]`` (1/um, 0
+    for a zero arm) and zeroes the sums ``Fa``; returns whether an arm is zero.
+    """
+    zero = False
     for s in range(na):
-        if arms[s] == i:
-            return s
-    return na
+        ax = U[4, s]
+        ay = U[5, s]
+        az = U[6, s]
+        r = math.sqrt(ax * ax + ay * ay + az * az)
+        il = 1.0 / r if r > 0.0 else 0.0
+        U[0, s] = ax * il
+        U[1, s] = ay * il
+        U[2, s] = az * il
+        U[3, s] = il
+        zero |= il == 0.0
+        Fa[0, s] = 0.0
+        Fa[1, s] = 0.0
+        Fa[2, s] = 0.0
+        Fa[3, s] = 0.0
+    return zero
 
 
 @dual
-def angle_forces(x, angles, rest, k, bounds, want_virial):
+def angle_forces(x, rest, k, vertex, arm_ptr, arms, angle_ptr, slots, bounds, want_virial):
     """Harmonic bond angles ``k/2 (zeta - rest)^2``, zeta the angle i-j-k at j.
 
     With unit arms ``u = a/|a|``, ``v = b/|b|`` (``a = x_i - x_j``,
-    ``b = x_k - x_j``) and ``w = v - (u.v) u``, ``zeta = atan2(|w|, u.v)``
-    is accurate at every angle (:func:`_angle_between`).  The gradient is
+    ``b = x_k - x_j``) the angle is computed from ``|u - v|`` and ``|u + v|``
+    (:func:`_zeta`), accurate at every angle.  The gradient is
     ``d zeta/d x_i = -(n x u)/|a|``, ``d zeta/d x_k = -(v x n)/|b|`` with the
-    unit normal ``n`` of the plane of the angle; ``n x u = w/|w|`` and
-    ``v x n = (u - (u.v) v)/|w|``, so near-collinear configurations (zeta
+    unit normal ``n`` of the plane of the angle; ``n x u = (v - cos u)/sin``
+    and ``v x n = (u - cos v)/sin``, so near-collinear configurations (zeta
     near 0 or pi) give finite forces and no NaN.  Exactly collinear
-    (``|w| <= 1e-14``), where zeta is not differentiable, a fixed
-    perpendicular of ``u`` serves as ``n`` for both arms: the forces are then
-    a one-sided derivative, still summing to zero with zero torque.  An
-    angle with a member on the vertex has the angle 0 and no force.
+    (``sin zeta <= 1e-14``), where zeta is not differentiable, a fixed
+    perpendicular of ``u`` serves as ``n`` for both arms: the forces are
+    then a one-sided derivative, still summing to zero with zero torque.
+    An angle with a member on the vertex has the angle 0 and no force.
 
-    The angles are taken in runs of consecutive terms with the same vertex
-    (:func:`build_angles` sorts by vertex; any order is correct, sorted is
-    fast): the arms of a run are loaded, normalised and scattered once,
-    the angles of the run use only their unit vectors.
+    The angles come grouped by vertex (:func:`group_angles`): the arms of a
+    group are loaded and normalised once, its angles use only their unit
+    vectors, in a loop the compiler vectorises over batches of groups, and
+    each arm's force is scattered once.
 
     Parameters
     ----------
     x : (G, 3) float64, um
         Positions.
-    angles : (A, 3) int64
-        Atom indices ``i, j, k``; ``j`` is the vertex.
     rest : (A,) float64, rad
         Rest angles.
     k : (A,) float64, pN um/rad^2
         Angle stiffnesses.
+    vertex, arm_ptr, arms, angle_ptr, slots
+        The groups of the angles, :func:`group_angles`.
     bounds : (nchunks+1,) int64
-        Angle ranges, one per thread (:func:`term_bounds`).
+        Group ranges, one per thread (:func:`group_bounds`).
     want_virial : bool
         Also compute the per-agent virials (centroid convention).
 
@@ -276,147 +449,152 @@ def angle_forces(x, angles, rest, k, bounds, want_virial):
     third = 1.0 / 3.0
     for c in prange(nch):
         Ac = acc[c]
-        arms = np.empty(_MAX_ARMS, np.int64)
-        U = np.empty((_MAX_ARMS, 8))  # ax ay az ux uy uz 1/|a|, per arm of the run
-        Fa = np.empty((_MAX_ARMS, 4))  # fx fy fz e of the arms' ends
-        Wa = np.empty((_MAX_ARMS if want_virial else 0, 3, 3))
+        # per arm of a batch: ux uy uz 1/|a| ax ay az; force sums fx fy fz e
+        U = np.empty((7, _BATCH_ARMS))
+        Fa = np.empty((4, _BATCH_ARMS))
+        Wa = np.empty((_BATCH_ARMS if want_virial else 0, 3, 3))
         Wv = np.empty((3, 3))
-        slots = np.empty((_MAX_RUN, 2), np.int64)
-        t0 = bounds[c]
-        end = bounds[c + 1]
-        while t0 < end:
-            # a run of angles at the vertex j, their arms in slots 0..na-1
-            j = angles[t0, 1]
-            na = 0
-            t1 = t0
-            while t1 < end and t1 - t0 < _MAX_RUN and angles[t1, 1] == j:
-                p = _find(arms, na, angles[t1, 0])
-                if p == na:
-                    if na == _MAX_ARMS:
-                        break
-                    arms[na] = angles[t1, 0]
-                    na += 1
-                q = _find(arms, na, angles[t1, 2])
-                if q == na:
-                    if na == _MAX_ARMS:
-                        break
-                    arms[na] = angles[t1, 2]
-                    na += 1
-                slots[t1 - t0, 0] = p
-                slots[t1 - t0, 1] = q
-                t1 += 1
-            for s in range(na):
-                ax, ay, az, ux, uy, uz, il = _arm(x, arms[s], j)
-                U[s, 0] = ax
-                U[s, 1] = ay
-                U[s, 2] = az
-                U[s, 3] = ux
-                U[s, 4] = uy
-                U[s, 5] = uz
-                U[s, 6] = il
-                Fa[s, 0] = 0.0
-                Fa[s, 1] = 0.0
-                Fa[s, 2] = 0.0
-                Fa[s, 3] = 0.0
-                if want_virial:
-                    Wa[s] = 0.0
-            vx = 0.0
-            vy = 0.0
-            vz = 0.0
-            ve = 0.0
+        P = np.empty((6, _BATCH))
+        out = np.empty((8, _BATCH))
+        g = bounds[c]
+        gend = bounds[c + 1]
+        while g < gend:
+            # a batch: groups g..g1-1, angles tb.., arms ab..
+            g1 = g + 1
+            while (g1 < gend and arm_ptr[g1 + 1] - arm_ptr[g] <= _BATCH_ARMS
+                   and angle_ptr[g1 + 1] - angle_ptr[g] <= _BATCH):
+                g1 += 1
+            tb = angle_ptr[g]
+            ab = arm_ptr[g]
+            for h in range(g, g1):
+                j = vertex[h]
+                for s in range(arm_ptr[h] - ab, arm_ptr[h + 1] - ab):
+                    i = arms[ab + s]
+                    U[4, s] = x[i, 0] - x[j, 0]
+                    U[5, s] = x[i, 1] - x[j, 1]
+                    U[6, s] = x[i, 2] - x[j, 2]
+            na = arm_ptr[g1] - ab
+            zero = _unit_arms(U, Fa, na)
             if want_virial:
-                Wv[:] = 0.0
-            for t in range(t0, t1):
-                p = slots[t - t0, 0]
-                q = slots[t - t0, 1]
-                ilp = U[p, 6]
-                ilq = U[q, 6]
-                ux = U[p, 3]
-                uy = U[p, 4]
-                uz = U[p, 5]
-                wx = U[q, 3]
-                wy = U[q, 4]
-                wz = U[q, 5]
-                if ilp == 0.0 or ilq == 0.0:
-                    # a member on the vertex: the angle is undefined, taken as 0
-                    s_ = 0.0 - rest[t]
-                    et = third * (0.5 * k[t] * s_ * s_)
-                    Fa[p, 3] += et
-                    Fa[q, 3] += et
+                Wa[:na] = 0.0
+            for h in range(g, g1):
+                o = arm_ptr[h] - ab
+                for t in range(angle_ptr[h], angle_ptr[h + 1]):
+                    p = o + slots[t, 0]
+                    q = o + slots[t, 1]
+                    r = t - tb
+                    P[0, r] = U[0, p]
+                    P[1, r] = U[1, p]
+                    P[2, r] = U[2, p]
+                    P[3, r] = U[0, q]
+                    P[4, r] = U[1, q]
+                    P[5, r] = U[2, q]
+            nr = angle_ptr[g1] - tb
+            _angle_batch(P, rest[tb:tb + nr], k[tb:tb + nr], nr, out, zero)
+            for h in range(g, g1):
+                o = arm_ptr[h] - ab
+                ve = 0.0
+                if want_virial:
+                    Wv[:] = 0.0
+                # the first arm's sums stay in registers along a run of angles
+                pc = o
+                sx = 0.0
+                sy = 0.0
+                sz = 0.0
+                se = 0.0
+                for t in range(angle_ptr[h], angle_ptr[h + 1]):
+                    p = o + slots[t, 0]
+                    q = o + slots[t, 1]
+                    r = t - tb
+                    if p != pc:
+                        Fa[0, pc] += sx
+                        Fa[1, pc] += sy
+                        Fa[2, pc] += sz
+                        Fa[3, pc] += se
+                        pc = p
+                        sx = 0.0
+                        sy = 0.0
+                        sz = 0.0
+                        se = 0.0
+                    et = out[6, r]
+                    se += et
+                    Fa[3, q] += et
                     ve += et
-                    continue
-                zeta, cs, sn, px, py, pz = _angle_between(ux, uy, uz, wx, wy, wz)
-                s_ = zeta - rest[t]
-                et = third * (0.5 * k[t] * s_ * s_)
-                Fa[p, 3] += et
-                Fa[q, 3] += et
-                ve += et
-                h = k[t] * s_
-                if sn > 1e-14:
-                    # f_i = k s (n x u)/|a| = k s w/(|w| |a|); f_k = k s (u - cs v)/(|w| |b|)
-                    h /= sn
-                    gi = h * ilp
-                    gk = h * ilq
-                    fix = gi * px
-                    fiy = gi * py
-                    fiz = gi * pz
-                    fkx = gk * (ux - cs * wx)
-                    fky = gk * (uy - cs * wy)
-                    fkz = gk * (uz - cs * wz)
-                else:
-                    nx, ny, nz = _perp_unit(ux, uy, uz)
-                    gi = h * ilp
-                    gk = h * ilq
-                    fix = gi * (ny * uz - nz * uy)
-                    fiy = gi * (nz * ux - nx * uz)
-                    fiz = gi * (nx * uy - ny * ux)
-                    fkx = gk * (wy * nz - wz * ny)
-                    fky = gk * (wz * nx - wx * nz)
-                    fkz = gk * (wx * ny - wy * nx)
-                Fa[p, 0] += fix
-                Fa[p, 1] += fiy
-                Fa[p, 2] += fiz
-                Fa[q, 0] += fkx
-                Fa[q, 1] += fky
-                Fa[q, 2] += fkz
-                vx -= fix + fkx
-                vy -= fiy + fky
-                vz -= fiz + fkz
+                    if out[7, r] == 0.0:
+                        # exactly collinear: a fixed normal n, f_i |a| = k s (n x u)
+                        ux = P[0, r]
+                        uy = P[1, r]
+                        uz = P[2, r]
+                        vx = P[3, r]
+                        vy = P[4, r]
+                        vz = P[5, r]
+                        hh = k[t] * (_zeta(ux, uy, uz, vx, vy, vz)[0] - rest[t])
+                        nx, ny, nz = _perp_unit(ux, uy, uz)
+                        out[0, r] = hh * (ny * uz - nz * uy)
+                        out[1, r] = hh * (nz * ux - nx * uz)
+                        out[2, r] = hh * (nx * uy - ny * ux)
+                        out[3, r] = hh * (vy * nz - vz * ny)
+                        out[4, r] = hh * (vz * nx - vx * nz)
+                        out[5, r] = hh * (vx * ny - vy * nx)
+                    sx += out[0, r]
+                    sy += out[1, r]
+                    sz += out[2, r]
+                    Fa[0, q] += out[3, r]
+                    Fa[1, q] += out[4, r]
+                    Fa[2, q] += out[5, r]
+                    if want_virial:
+                        # centroid relative to the vertex: g = (a + b)/3
+                        ilp = U[3, p]
+                        ilq = U[3, q]
+                        fi = (ilp * out[0, r], ilp * out[1, r], ilp * out[2, r])
+                        fk = (ilq * out[3, r], ilq * out[4, r], ilq * out[5, r])
+                        fj = (-fi[0] - fk[0], -fi[1] - fk[1], -fi[2] - fk[2])
+                        gx = (U[4, p] + U[4, q]) * third
+                        gy = (U[5, p] + U[5, q]) * third
+                        gz = (U[6, p] + U[6, q]) * third
+                        ri = (gx - U[4, p], gy - U[5, p], gz - U[6, p])
+                        rj = (gx, gy, gz)
+                        rk = (gx - U[4, q], gy - U[5, q], gz - U[6, q])
+                        for a_ in range(3):
+                            for b_ in range(3):
+                                Wa[p, a_, b_] += ri[a_] * fi[b_]
+                                Wv[a_, b_] += rj[a_] * fj[b_]
+                                Wa[q, a_, b_] += rk[a_] * fk[b_]
+                Fa[0, pc] += sx
+                Fa[1, pc] += sy
+                Fa[2, pc] += sz
+                Fa[3, pc] += se
+                # scatter: each arm once, the vertex takes minus their sum
+                vx = 0.0
+                vy = 0.0
+                vz = 0.0
+                for s in range(arm_ptr[h] - ab, arm_ptr[h + 1] - ab):
+                    i = arms[ab + s]
+                    il = U[3, s]
+                    fx = il * Fa[0, s]
+                    fy = il * Fa[1, s]
+                    fz = il * Fa[2, s]
+                    Ac[i, 0] += fx
+                    Ac[i, 1] += fy
+                    Ac[i, 2] += fz
+                    Ac[i, 3] += Fa[3, s]
+                    vx += fx
+                    vy += fy
+                    vz += fz
+                    if want_virial:
+                        for a_ in range(3):
+                            for b_ in range(3):
+                                Wb[c, i, a_, b_] += Wa[s, a_, b_]
+                j = vertex[h]
+                Ac[j, 0] -= vx
+                Ac[j, 1] -= vy
+                Ac[j, 2] -= vz
+                Ac[j, 3] += ve
                 if want_virial:
-                    # centroid relative to the vertex: g = (a + b)/3
-                    gx = (U[p, 0] + U[q, 0]) * third
-                    gy = (U[p, 1] + U[q, 1]) * third
-                    gz = (U[p, 2] + U[q, 2]) * third
-                    ri = (gx - U[p, 0], gy - U[p, 1], gz - U[p, 2])
-                    rj = (gx, gy, gz)
-                    rk = (gx - U[q, 0], gy - U[q, 1], gz - U[q, 2])
-                    fi = (fix, fiy, fiz)
-                    fk = (fkx, fky, fkz)
-                    fj = (-fix - fkx, -fiy - fky, -fiz - fkz)
-                    for a in range(3):
-                        for b in range(3):
-                            Wa[p, a, b] += ri[a] * fi[b]
-                            Wv[a, b] += rj[a] * fj[b]
-                            Wa[q, a, b] += rk[a] * fk[b]
-            for s in range(na):
-                i = arms[s]
-                Ac[i, 0] += Fa[s, 0]
-                Ac[i, 1] += Fa[s, 1]
-                Ac[i, 2] += Fa[s, 2]
-                Ac[i, 3] += Fa[s, 3]
-                if want_virial:
-                    for a in range(3):
-                        for b in range(3):
-                            Wb[c, i, a, b] += Wa[s, a, b]
-            Ac[j, 0] += vx
-            Ac[j, 1] += vy
-            Ac[j, 2] += vz
-            Ac[j, 3] += ve
-            if want_virial:
-                for a in range(3):
-                    for b in range(3):
-                        Wb[c, j, a, b] += Wv[a, b]
-            t0 = t1
+                    for a_ in range(3):
+                        for b_ in range(3):
+                            Wb[c, j, a_, b_] += Wv[a_, b_]
+            g = g1
     E = np.empty(n)
     F = np.empty((n, 3))
     W = np.zeros((nv, 3, 3))
@@ -460,10 +638,9 @@ def bond_lengths(x, bonds):
 
 @njit(**JIT)
 def angle_values(x, angles):
-    """Angles i-j-k at the vertex j (A,) (rad), exactly as :func:`angle_forces`.
+    """Angles i-j-k at the vertex j (A,) (rad), bit for bit those of :func:`angle_forces`.
 
-    ``atan2(|w|, u.v)`` of the unit arms (:func:`_angle_between`); 0 when a
-    member sits on the vertex.
+    0 when a member sits on the vertex.
     """
     na = angles.shape[0]
     out = np.empty(na)
@@ -473,7 +650,7 @@ def angle_values(x, angles):
         if ilp == 0.0 or ilq == 0.0:
             out[t] = 0.0
         else:
-            out[t] = _angle_between(ux, uy, uz, vx, vy, vz)[0]
+            out[t] = _zeta(ux, uy, uz, vx, vy, vz)[0]
     return out
 
 
