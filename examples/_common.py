@@ -22,7 +22,7 @@ def parser(description, cells=60, gel_extent=16.0, speedup=1e3):
                          "gel; adaptive: the explicit default of OverdampedDynamics")
     ap.add_argument("--timestep", type=float, default=30.0,
                     help="step (implicit) or largest step (adaptive), s")
-    ap.add_argument("--ftol", type=float, default=1e-3,
+    ap.add_argument("--ftol", type=float, default=1e-2,
                     help="residual force of an implicit solve (pN)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--interval", type=int, default=None,
