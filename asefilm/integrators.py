@@ -80,7 +80,9 @@ def _lbfgs(fun, y, gtol, maxiter, m=10, fnoise=0.0, maxfar=3):
     """Minimise ``fun`` from ``y`` by L-BFGS with a backtracking Armijo line search.
 
     ``fun(y) -> (f, g, res)``; stops as soon as ``res <= gtol`` (the caller's
-    residual) or after ``maxiter`` iterations.  Returns ``(y, res, iterations)``
+    residual), after ``maxiter`` iterations, or when not even the steepest
+    descent lowers ``f`` within round-off (``stalled``: a minimum at which the
+    gradient is discontinuous).  Returns ``(y, res, iterations, stalled)``
     of the last point.  ``fnoise`` is the round-off of ``f``: a trial step is
     accepted when it lowers ``f`` by the Armijo amount to within ``fnoise``
     (near convergence the decrease falls below the round-off of the energy).
@@ -93,6 +95,7 @@ def _lbfgs(fun, y, gtol, maxiter, m=10, fnoise=0.0, maxfar=3):
     S, Y, rho = [], [], []
     nit = 0
     nfar = 0
+    stalled = False
     while res > gtol and nit < maxiter:
         # two-loop recursion
         d = -g
@@ -128,7 +131,11 @@ def _lbfgs(fun, y, gtol, maxiter, m=10, fnoise=0.0, maxfar=3):
                 break
             t *= 0.5
         else:
-            break  # no decrease within round-off
+            if S:  # retry once along the steepest descent
+                S, Y, rho = [], [], []
+                continue
+            stalled = True  # no decrease along -g within round-off
+            break
         sk = y1 - y
         yk = g1 - g
         sy = sk @ yk
@@ -142,7 +149,7 @@ def _lbfgs(fun, y, gtol, maxiter, m=10, fnoise=0.0, maxfar=3):
                 rho.pop(0)
         y, f, g, res = y1, f1, g1, res1
         nit += 1
-    return y, res, nit
+    return y, res, nit, stalled
 
 
 class EulerDynamics(OverdampedDynamics):
@@ -400,7 +407,11 @@ class ImplicitDynamics(_Scheme):
     from ``dq = 0`` when that does not lower ``Phi``).  Convergence: the residual
     of the step equations, ``r = Z dq/dt - F - f_nc`` per agent, satisfies
     ``max_i |r_i| <= ftol`` pN for forces and ``|r_i^rot| <= ftol (L_i/2 + R)``
-    for torques (a force ``ftol`` at the tip).  A solve that does not converge
+    for torques (a force ``ftol`` at the tip); or, where the forces jump
+    (the onset of an adhesion contact, the closest-point switch of
+    near-parallel rods), the solve reaches a point at which not even the
+    steepest descent lowers ``Phi`` within round-off: a minimum of ``Phi``
+    with no zero-residual point, accepted and counted in ``nnonsmooth``.  A solve that does not converge
     in ``maxiter`` iterations, or whose step moves a point farther than
     ``max_displacement``, is retried with half the step; below
     ``min_timestep`` the run stops with :class:`ImplicitSolveError`.
@@ -448,6 +459,8 @@ class ImplicitDynamics(_Scheme):
     ----------
     niterations, nevaluations : int
         L-BFGS iterations and energy-force evaluations so far.
+    nnonsmooth : int
+        Solves accepted at a minimum with a force jump (above).
     last_residual : float, pN
         Largest residual of the last solve.
 
@@ -488,6 +501,7 @@ class ImplicitDynamics(_Scheme):
         self.maxiter = maxiter
         self.niterations = 0
         self.nevaluations = 0
+        self.nnonsmooth = 0
         self.last_residual = 0.0
 
     def todict(self):
@@ -628,9 +642,11 @@ class ImplicitDynamics(_Scheme):
                 y1 = q1 * s
                 if fun(y1)[0] < 0.0:  # Phi(0) = 0; inf when too far
                     y0 = y1
-        y, res, nit = _lbfgs(fun, y0, self.ftol, self.maxiter, fnoise=fnoise)
+        y, res, nit, stalled = _lbfgs(fun, y0, self.ftol, self.maxiter, fnoise=fnoise)
         self.niterations += nit
-        return y / s, res, res <= self.ftol, sysd
+        if stalled and res > self.ftol:
+            self.nnonsmooth += 1
+        return y / s, res, res <= self.ftol or stalled, sysd
 
     def _save(self):
         """What growth changes: the agents' arrays, info and the generator state."""

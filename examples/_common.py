@@ -17,9 +17,12 @@ def parser(description, cells=60, gel_extent=16.0, speedup=1e3):
                     help="side of the gel box (um); see asefilm.scenes for its error")
     ap.add_argument("--growth-speedup", type=float, default=speedup,
                     help="c: ambient drag factor (time compression)")
-    ap.add_argument("--scheme", choices=("implicit", "adaptive"), default="implicit",
+    ap.add_argument("--scheme", choices=("auto", "implicit", "adaptive"), default="auto",
                     help="implicit: backward Euler (ImplicitDynamics), the fast choice in a "
-                         "gel; adaptive: the explicit default of OverdampedDynamics")
+                         "gel; adaptive: the explicit default of OverdampedDynamics; auto: "
+                         "implicit without substrate, adaptive with it (the substrate "
+                         "forces jump where a tilted cell lifts off, which stalls the "
+                         "implicit solve)")
     ap.add_argument("--timestep", type=float, default=30.0,
                     help="step (implicit) or largest step (adaptive), s")
     ap.add_argument("--ftol", type=float, default=1e-2,
@@ -36,7 +39,10 @@ def grow(atoms, name, args, callbacks=()):
     ``callbacks`` are step callbacks ``fn(dyn, t, dt)`` (e.g. a compression)."""
     os.makedirs(args.outdir, exist_ok=True)
     path = os.path.join(args.outdir, name + ".h5")
-    if args.scheme == "implicit":
+    scheme = args.scheme
+    if scheme == "auto":
+        scheme = "adaptive" if "cell_substrate" in atoms.calc.terms else "implicit"
+    if scheme == "implicit":
         dyn = ImplicitDynamics(atoms, args.timestep, seed=args.seed, ftol=args.ftol,
                                growth_speedup=args.growth_speedup)
     else:
@@ -45,7 +51,7 @@ def grow(atoms, name, args, callbacks=()):
     dyn.callbacks.extend(callbacks)
     t0 = time.perf_counter()
     with H5MDWriter(path, dyn, mode="w", compression="gzip") as writer:
-        interval = args.interval or (10 if args.scheme == "implicit" else 400)
+        interval = args.interval or (10 if scheme == "implicit" else 400)
         dyn.attach(writer, interval=interval)
         reason = dyn.run_until(n_cells=args.cells)
         writer()
