@@ -76,7 +76,7 @@ def _left_jacobian_T(theta, m):
     return m - b[:, None] * txm + c[:, None] * np.cross(theta, txm)
 
 
-def _lbfgs(fun, y, gtol, maxiter, m=10, fnoise=0.0, maxfar=3):
+def _lbfgs(fun, y, gtol, maxiter, m=10, fnoise=0.0, maxfar=3, start=None):
     """Minimise ``fun`` from ``y`` by L-BFGS with a backtracking Armijo line search.
 
     ``fun(y) -> (f, g, res)``; stops as soon as ``res <= gtol`` (the caller's
@@ -91,7 +91,7 @@ def _lbfgs(fun, y, gtol, maxiter, m=10, fnoise=0.0, maxfar=3):
     quasi-Newton step of ``maxfar`` iterations in a row leaves the domain,
     the minimum lies outside it and :class:`_TooFar` is raised.
     """
-    f, g, res = fun(y)
+    f, g, res = fun(y) if start is None else start  # start: fun(y), if already known
     S, Y, rho = [], [], []
     nit = 0
     nfar = 0
@@ -630,6 +630,7 @@ class ImplicitDynamics(_Scheme):
         # round-off of the energy sum, a few ulps per agent
         fnoise = 1e-15 * len(self.atoms) * max(abs(E0), 1e-300)
         y0 = np.zeros(len(s))
+        start = None
         if self.predictor:
             # the previous step's velocities extrapolated over this step
             v = self.atoms.get_velocities()
@@ -640,9 +641,11 @@ class ImplicitDynamics(_Scheme):
             q1 = dt * np.concatenate([v[sysd["imov"]].ravel(), wr.ravel()])
             if np.all(np.isfinite(q1)) and np.any(q1):
                 y1 = q1 * s
-                if fun(y1)[0] < 0.0:  # Phi(0) = 0; inf when too far
-                    y0 = y1
-        y, res, nit, stalled = _lbfgs(fun, y0, self.ftol, self.maxiter, fnoise=fnoise)
+                out = fun(y1)
+                if out[0] < 0.0:  # Phi(0) = 0; inf when too far
+                    y0, start = y1, out
+        y, res, nit, stalled = _lbfgs(fun, y0, self.ftol, self.maxiter, fnoise=fnoise,
+                                      start=start)
         self.niterations += nit
         if stalled and res > self.ftol:
             self.nnonsmooth += 1

@@ -100,3 +100,26 @@ def cellcell_reference(x, u, L, params):
             W[i] += np.outer(xc - x[i], fi)
             W[j] -= np.outer(xc - x[j], fi)
     return E, F, T, W
+
+
+def segment_distances_reference(xi, ni, hi, xj, nj, hj):
+    """Distances (um) between centre segments, pair by pair, vectorised over
+    pairs: ``xi, ni`` (P, 3) centres and unit directors, ``hi`` (P,) half
+    lengths, likewise ``j``.  Closest points as in
+    :func:`asefilm.kernels.geometry.segment_closest` (parallel segments take
+    the middle of their overlap)."""
+    r = xi - xj
+    b = np.einsum("ij,ij->i", ni, nj)
+    c = np.einsum("ij,ij->i", ni, r)
+    f = np.einsum("ij,ij->i", nj, r)
+    den = 1.0 - b * b
+    par = den <= 1e-10
+    s = np.clip((b * f - c) / np.where(par, 1.0, den), -hi, hi)
+    lo = np.maximum(-hi, -c - hj)
+    up = np.minimum(hi, -c + hj)
+    s = np.where(par, np.where(lo <= up, 0.5 * (lo + up), np.where(-c - hj > hi, hi, -hi)), s)
+    t = np.clip(f + b * s, -hj, hj)
+    s = np.clip(b * t - c, -hi, hi)
+    t = np.clip(f + b * s, -hj, hj)
+    d = r + s[:, None] * ni - t[:, None] * nj
+    return np.sqrt((d * d).sum(1))

@@ -156,24 +156,9 @@ def overlaps(atoms):
 
 
 def segment_distances(xi, ni, hi, xj, nj, hj):
-    """Distances (um) between centre segments, pair by pair (closest points as
-    in :func:`asefilm.kernels.geometry.segment_closest`)."""
-    import numpy as np
-    r = xi - xj
-    b = np.einsum("ij,ij->i", ni, nj)
-    c = np.einsum("ij,ij->i", ni, r)
-    f = np.einsum("ij,ij->i", nj, r)
-    den = 1.0 - b * b
-    par = den <= 1e-10
-    s = np.clip((b * f - c) / np.where(par, 1.0, den), -hi, hi)
-    lo = np.maximum(-hi, -c - hj)
-    up = np.minimum(hi, -c + hj)
-    s = np.where(par, np.where(lo <= up, 0.5 * (lo + up), np.where(-c - hj > hi, hi, -hi)), s)
-    t = np.clip(f + b * s, -hj, hj)
-    s = np.clip(b * t - c, -hi, hi)
-    t = np.clip(f + b * s, -hj, hj)
-    d = r + s[:, None] * ni - t[:, None] * nj
-    return np.sqrt((d * d).sum(1))
+    """Distances (um) between centre segments, pair by pair."""
+    from asefilm.reference import segment_distances_reference
+    return segment_distances_reference(xi, ni, hi, xj, nj, hj)
 
 
 def run_case(kind, E0, Ec, E_gel, n_cells, max_steps, gel_extent, every, check_every,

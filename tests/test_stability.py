@@ -20,6 +20,7 @@ from asefilm.h5md import count_frames
 from asefilm.integrators import EulerDynamics, HeunDynamics, ImplicitDynamics, ImplicitSolveError
 from asefilm.kernels.cellgel import cell_gel
 from asefilm.kernels.geometry import segment_distance2
+from asefilm.reference import segment_distances_reference
 from asefilm.kernels.substrate import cell_substrate
 from asefilm.reference import cellcell_reference
 from helpers import dense_rods, rotation_matrix
@@ -35,22 +36,7 @@ def segment_gaps(x, u, h):
     closest points as in :func:`asefilm.kernels.geometry.segment_closest`,
     vectorised (compared with it in :func:`test_gap_helper_matches_the_kernel_geometry`)."""
     i, j = np.triu_indices(len(x), 1)
-    r = x[i] - x[j]
-    ni, nj, hi, hj = u[i], u[j], h[i], h[j]
-    b = np.einsum("ij,ij->i", ni, nj)
-    c = np.einsum("ij,ij->i", ni, r)
-    f = np.einsum("ij,ij->i", nj, r)
-    den = 1.0 - b * b
-    par = den <= 1e-10
-    s = np.clip((b * f - c) / np.where(par, 1.0, den), -hi, hi)
-    lo = np.maximum(-hi, -c - hj)
-    up = np.minimum(hi, -c + hj)
-    s = np.where(par, np.where(lo <= up, 0.5 * (lo + up), np.where(-c - hj > hi, hi, -hi)), s)
-    t = np.clip(f + b * s, -hj, hj)
-    s = np.clip(b * t - c, -hi, hi)
-    t = np.clip(f + b * s, -hj, hj)
-    d = r + s[:, None] * ni - t[:, None] * nj
-    return i, j, np.sqrt((d * d).sum(1))
+    return i, j, segment_distances_reference(x[i], u[i], h[i], x[j], u[j], h[j])
 
 
 def cell_gaps(atoms):
