@@ -121,6 +121,10 @@ class BiofilmCalculator(Calculator):
         self.parameters.update(skin=skin, terms=list(terms), model=self.params.to_dict())
         self._nl = None
         self._xl = None
+        self._gel_parts = None
+        #: an :class:`asefilm.gel.ActiveRegion` (or any ``fn(dyn, t, dt)``)
+        #: that every integrator calls after each step; scenes set it
+        self.active_region = None
         #: counters: force calls, neighbour-list builds (cell-cell and
         #: cell-gel), pairs in the lists, contacts
         self.stats = {"calls": 0, "builds": 0, "cross_builds": 0, "pairs": 0,
@@ -266,15 +270,20 @@ class BiofilmCalculator(Calculator):
             self.stats["gel_contacts"] = int(ncg)
             add(cells, er, fr, tr, wr, kr)
             add(gels, es, fs, None, ws, ks)
-        if G and "gel_bonds" in terms and len(self.gel.bonds):
+        net_terms = [t for t in ("gel_bonds", "gel_angles") if t in terms]
+        if G and net_terms:
             from .kernels.gel import bond_forces, term_bounds
-            g = self.gel
-            e, f, w = bond_forces(len(g.bonds), xs, g.bonds, g.rest_lengths, g.k_bond,
-                                  term_bounds(len(g.bonds), _numba.num_threads()), want_virial)
-            add(gels, e, f, None, w)
-        if G and "gel_angles" in terms and len(self.gel.angles):
-            e, f, w = self.gel.angle_terms(xs, want_virial)
-            add(gels, e, f, None, w)
+            g, frozen = self._gel_split(atoms.arrays["anchored"][:G], xs, net_terms, want_virial)
+            if frozen is not None:  # terms among anchored spheres only: constant, cached
+                add(gels, *frozen)
+            if "gel_bonds" in terms and len(g.bonds):
+                e, f, w = bond_forces(len(g.bonds), xs, g.bonds, g.rest_lengths, g.k_bond,
+                                      term_bounds(len(g.bonds), _numba.num_threads()),
+                                      want_virial)
+                add(gels, e, f, None, w)
+            if "gel_angles" in terms and len(g.angles):
+                e, f, w = g.angle_terms(xs, want_virial)
+                add(gels, e, f, None, w)
         if self._gel_k is not None and G:
             K[gels] += self._gel_k
         if "cell_substrate" in terms and nc:
@@ -298,6 +307,38 @@ class BiofilmCalculator(Calculator):
             self.results["stresses"] = voigt_from_tensor(W) / V[:, None]
             self.results["stress"] = voigt_from_tensor(W.sum(axis=0)) / V.sum() \
                 if n else np.zeros(6)
+
+    def _gel_split(self, anchored, xs, net_terms, want_virial):
+        """The network terms to evaluate and the cached contribution of the rest.
+
+        Bonds and angles whose members are all anchored cannot change while
+        the anchored spheres stay where they are: they are evaluated once
+        (per anchored mask and anchored positions) and their energies,
+        forces and virials added from the cache, so the results equal a
+        full evaluation.  Returns ``(network, cached)`` with ``cached`` the
+        ``(e, f, None, w)`` to add, or None.
+        """
+        g = self.gel
+        if not anchored.any():
+            return g, None
+        c = self._gel_parts
+        if c is None or not np.array_equal(c["anchored"], anchored):
+            active, frozen = g.split(~anchored)
+            idx = np.flatnonzero(anchored)
+            c = {"anchored": anchored.copy(), "idx": idx, "active": active, "frozen": frozen,
+                 "empty": not (len(frozen.bonds) or len(frozen.angles)), "x": None}
+            self._gel_parts = c
+        if c["empty"]:
+            return c["active"], None
+        xa = xs[c["idx"]]
+        reuse = (c["x"] is not None and c["terms"] == net_terms
+                 and (c["virial"] or not want_virial) and np.array_equal(c["x"], xa))
+        if not reuse:
+            r = c["frozen"].compute(xs, want_virial=want_virial,
+                                    terms=[t[4:] for t in net_terms])
+            c.update(x=xa, terms=list(net_terms), virial=want_virial,
+                     value=(r["energies"], r["forces"], None, r.get("virials")))
+        return c["active"], c["value"]
 
     @staticmethod
     def agent_volumes(atoms) -> np.ndarray:

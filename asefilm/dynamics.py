@@ -174,7 +174,8 @@ class OverdampedDynamics(MolecularDynamics):
         #: the last step actually taken (s)
         self.last_dt = timestep
         self._t_stop = None
-        #: extra step callbacks ``fn(dyn, t, dt)``, called after growth
+        #: extra step callbacks ``fn(dyn, t, dt)``, called after growth (then
+        #: the calculator's ``active_region``, if set)
         self.callbacks = []
         super().__init__(atoms, timestep, trajectory=trajectory)
         #: growth time (s)
@@ -296,6 +297,9 @@ class OverdampedDynamics(MolecularDynamics):
             self.ndivisions += self.growth(atoms, self.time, dt)
         for cb in self.callbacks:
             cb(self, self.time, dt)
+        region = getattr(atoms.calc, "active_region", None)
+        if region is not None:  # the gel that moves follows the biofilm
+            region(self, self.time, dt)
         self.time += dt
         self.last_dt = dt
         atoms.info["time"] = self.time

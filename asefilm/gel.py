@@ -59,7 +59,11 @@ from .parameters import ParameterError, RangeChecked, _meta
 
 __all__ = ["GelParameters", "GelNetwork", "Cylinder", "prepare_gel",
            "biaxial_compression", "bond_stiffness_for", "MODULUS_CALIBRATION",
-           "PACKING_FRACTION", "PACKING_STEPS"]
+           "PACKING_FRACTION", "PACKING_STEPS", "ActiveRegion", "confinement_error",
+           "frozen_radius", "POISSON_RATIO"]
+
+#: Poisson's ratio of the prepared network (measured, README calibration table)
+POISSON_RATIO = 0.22
 
 #: packing fraction of the soft spheres relaxed at preparation
 PACKING_FRACTION = 0.70
@@ -391,6 +395,32 @@ class GelNetwork:
             out["virials"] = W
         return out
 
+    def split(self, movable):
+        """Split the terms by mobility: ``(active, frozen)`` networks.
+
+        ``active`` keeps the bonds and angles with at least one member where
+        ``movable`` is True, ``frozen`` the others (all members held fixed);
+        both keep every particle, so their kernels take the same positions.
+        Rest values and stiffnesses go with their terms; the angles stay
+        sorted by vertex.
+
+        Parameters
+        ----------
+        movable : (G,) bool array_like
+        """
+        m = np.asarray(movable, bool)
+        if m.shape != (self.n_particles,):
+            raise ValueError(f"movable must have shape ({self.n_particles},), got {m.shape}")
+        mb = m[self.bonds].any(axis=1) if len(self.bonds) else np.zeros(0, bool)
+        ma = m[self.angles].any(axis=1) if len(self.angles) else np.zeros(0, bool)
+
+        def part(b, a):
+            return dataclasses.replace(
+                self, bonds=self.bonds[b], rest_lengths=self.rest_lengths[b],
+                k_bond=self.k_bond[b], angles=self.angles[a], rest_angles=self.rest_angles[a],
+                k_angle=self.k_angle[a])
+        return part(mb, ma), part(~mb, ~ma)
+
     def soften(self, factor, region) -> "GelNetwork":
         """A copy with stiffnesses divided by ``factor`` inside ``region``.
 
@@ -628,3 +658,192 @@ def biaxial_compression(network: GelNetwork, strain=0.2, *, positions=None,
     a = network.anchored
     out[a, :2] = cxy + (1.0 - s) * (out[a, :2] - cxy)
     return out
+
+
+# ----------------------------------------------------------------------
+# the frozen far field
+
+
+def confinement_error(a, b, nu=POISSON_RATIO, boundary="fixed"):
+    """Relative error of the confinement stiffness of a gel held at radius ``b``.
+
+    A spherical cavity of radius ``a`` in a linear-elastic gel (Poisson's
+    ratio ``nu``) resists an inner pressure with the stiffness
+    ``p/u(a) = 4 G/a`` in an infinite gel.  With the gel's surface at
+    ``r = b`` held fixed (``u(b) = 0``) the thick-shell Lame solution
+    ``u = A r + B/r^2`` gives
+    ``p/u(a) = 4G/a (1 + c x)/(1 - x)``, ``x = (a/b)^3``,
+    ``c = (1 + nu)/(2 (1 - 2 nu))``: too stiff by ``(1 + c) x`` to first
+    order (2.09 ``(a/b)^3`` at ``nu = 0.22``).  With a traction-free surface
+    (``boundary="free"``) it is ``4G/a (1 - x)/(1 + x/c)``: too soft by
+    ``(1 + 1/c) x``.  Returns the relative error (a fraction, positive for
+    both).
+
+    Parameters
+    ----------
+    a, b : float, um
+        Biofilm (cavity) radius and the radius of the held surface, ``0 <= a < b``.
+    nu : float
+        Poisson's ratio, ``-1 < nu < 0.5``.
+    boundary : {"fixed", "free"}
+    """
+    a = float(a)
+    b = float(b)
+    if not (0 <= a < b and math.isfinite(b)):
+        raise ValueError(f"need 0 <= a < b (um), got a = {a!r}, b = {b!r}")
+    if not (-1 < nu < 0.5):
+        raise ValueError(f"nu (Poisson's ratio) must be in (-1, 0.5), got {nu!r}")
+    c = (1 + nu) / (2 * (1 - 2 * nu))
+    x = (a / b) ** 3
+    if boundary == "fixed":
+        return (1 + c * x) / (1 - x) - 1.0
+    if boundary == "free":
+        return 1.0 - (1 - x) / (1 + x / c)
+    raise ValueError(f"boundary must be 'fixed' or 'free', got {boundary!r}")
+
+
+def frozen_radius(a, tolerance, nu=POISSON_RATIO):
+    """The smallest ``b`` with ``confinement_error(a, b, nu, "fixed") <= tolerance``.
+
+    ``(1 + c x)/(1 - x) = 1 + tol`` gives ``x = tol/(1 + c + tol)``,
+    ``b = a x^(-1/3)``: 3.5 a for 5 %, 2.8 a for 10 %, 4.7 a for 2 % (``nu = 0.22``).
+    """
+    tol = float(tolerance)
+    if not (math.isfinite(tol) and tol > 0):
+        raise ValueError(f"tolerance must be a positive fraction, got {tolerance!r}")
+    c = (1 + nu) / (2 * (1 - 2 * nu))
+    return float(a) * (tol / (1 + c + tol)) ** (-1.0 / 3.0)
+
+
+class ActiveRegion:
+    """Hold the gel far from the biofilm fixed; release it as the biofilm grows.
+
+    Strain around a pressurised cavity decays like ``1/r^2``: gel far from
+    the biofilm barely moves, yet evaluating it costs as much as gel next to
+    the cells.  This step callback keeps every gel sphere farther than
+    ``b`` from the founder's centre anchored, with ``b`` chosen so that the
+    confinement stiffness is too high by at most ``tolerance``
+    (:func:`confinement_error`, fixed surface at ``b`` around a biofilm of
+    radius ``a``, the largest distance of a cell's tip from the centre):
+    ``b = max(frozen_radius(a, tolerance), a + margin)``, rounded up to the
+    geometric grid ``ratio^k`` um so that the set changes only every
+    ``ratio - 1`` growth of ``b``.  Particles are only ever released, never
+    frozen again, and a frozen particle has never moved, so releasing one
+    is exact: the network is stress-free around it.  The calculator
+    evaluates no term whose members are all anchored
+    (:class:`asefilm.BiofilmCalculator`), so the cost follows the active gel,
+    about ``(4 pi/3) b^3`` times the gel's number density, instead of the box.
+
+    Every integrator of asefilm calls the calculator's ``active_region``
+    after each step (scenes set it, ``far_field=``); it can also be appended
+    to ``dyn.callbacks`` by hand.  The update depends only on the current
+    cells and anchored mask (no state), so a retried step is unaffected.
+
+    Parameters
+    ----------
+    atoms : ase.Atoms
+        A gel scene: gel spheres first, with a calculator holding the network.
+    tolerance : float
+        Allowed confinement-stiffness error, a fraction in (0, 1).
+    margin : float, um, optional
+        Least gel kept moving beyond the biofilm's tip (default ``4 spacing``).
+    centre : (3,) array_like, um, optional
+        Default: the mean position of the cells when created.
+    ratio : float
+        Growth factor of ``b`` between updates (> 1).
+    nu : float
+        Poisson's ratio (default :data:`POISSON_RATIO`).
+    """
+
+    def __init__(self, atoms, tolerance=0.05, *, margin=None, centre=None, ratio=1.1,
+                 nu=POISSON_RATIO):
+        from .agents import CELL
+        net = getattr(atoms.calc, "gel", None)
+        if net is None:
+            raise ValueError("ActiveRegion needs a gel scene: atoms.calc.gel is None")
+        tol = float(tolerance)
+        if not (0 < tol < 1):
+            raise ValueError(f"tolerance must be a fraction in (0, 1), got {tolerance!r}")
+        ratio = float(ratio)
+        if not (math.isfinite(ratio) and ratio > 1):
+            raise ValueError(f"ratio must be > 1, got {ratio!r}")
+        margin = 4.0 * net.params.spacing if margin is None else float(margin)
+        if not (math.isfinite(margin) and margin >= 0):
+            raise ValueError(f"margin must be >= 0 um, got {margin!r}")
+        G = net.n_particles
+        cells = np.flatnonzero(atoms.arrays["species"] == CELL)
+        if centre is None:
+            if not len(cells):
+                raise ValueError("ActiveRegion: no cells to centre on; pass centre=")
+            centre = atoms.positions[cells].mean(axis=0)
+        self.centre = np.asarray(centre, float).reshape(3)
+        self.tolerance = tol
+        self.margin = margin
+        self.ratio = ratio
+        self.nu = float(nu)
+        self.n_gel = G
+        self.base = net.anchored.copy()
+        d = np.sqrt(((net.positions - self.centre) ** 2).sum(axis=1))
+        self._order = np.argsort(d, kind="stable")
+        self._dsorted = d[self._order]
+        #: the current radius b (um), updates that changed it, calls as a callback
+        self.radius = 0.0
+        self.nupdates = 0
+        self.ncalls = 0
+
+    def biofilm_radius(self, atoms) -> float:
+        """Largest distance (um) of a cell's tip (segment end + R) from the centre."""
+        from .agents import CELL
+        sp = atoms.arrays["species"]
+        cells = np.flatnonzero(sp == CELL)
+        if not len(cells):
+            return 0.0
+        x = atoms.positions[cells] - self.centre
+        hu = 0.5 * atoms.arrays["length"][cells, None] * atoms.arrays["director"][cells]
+        tip = np.maximum(np.sqrt(((x + hu) ** 2).sum(1)), np.sqrt(((x - hu) ** 2).sum(1)))
+        return float((tip + atoms.arrays["radius"][cells]).max())
+
+    def required_radius(self, atoms) -> float:
+        """``b`` (um) for the current cells, on the grid ``ratio^k``."""
+        a = self.biofilm_radius(atoms)
+        b = max(frozen_radius(a, self.tolerance, self.nu), a + self.margin, 1.0)
+        k = math.ceil(math.log(b) / math.log(self.ratio) - 1e-12)
+        return self.ratio ** k
+
+    def update(self, atoms) -> bool:
+        """Release the gel within the required radius; True if anything changed."""
+        b = self.required_radius(atoms)
+        anch = atoms.arrays["anchored"]
+        if b <= self.radius and self.radius > 0:
+            return False
+        self.radius = max(b, self.radius)
+        G = self.n_gel
+        if len(anch) < G:
+            raise ValueError(f"atoms holds fewer agents ({len(anch)}) than the gel network ({G})")
+        release = self._order[:int(np.searchsorted(self._dsorted, b, side="right"))]
+        keep = self.base[release]
+        if self.nupdates == 0:  # first call: freeze everything outside b
+            frozen = np.ones(G, bool)
+            frozen[release[~keep]] = False
+            new = frozen | self.base
+            changed = not np.array_equal(anch[:G], new)
+            anch[:G] = new
+        else:
+            r = release[~keep]
+            changed = bool(anch[r].any())
+            anch[r] = False
+        self.nupdates += 1
+        return changed
+
+    def __call__(self, dyn, time=None, dt=None):
+        self.ncalls += 1
+        self.update(dyn.atoms)
+
+    def active_fraction(self, atoms) -> float:
+        """Fraction of the gel spheres that move."""
+        return float(np.mean(~atoms.arrays["anchored"][:self.n_gel])) if self.n_gel else 0.0
+
+    def error(self, atoms) -> float:
+        """:func:`confinement_error` of the current biofilm radius and ``b``."""
+        a = self.biofilm_radius(atoms)
+        return confinement_error(a, self.radius, self.nu) if a < self.radius else float("inf")

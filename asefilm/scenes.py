@@ -20,15 +20,19 @@ time (paper Fig. 5C).
 The gel region
 --------------
 The paper's boxes (200 x 200 x 120 and 200^3 um^3) hold millions of gel
-spheres.  Around a pressurised cavity of radius ``a`` in a gel whose outer
-boundary at distance ``b`` is held fixed, the cavity's compliance is that of
-an infinite gel times ``1/(1 + 2 (1 - 2 nu)/(1 + nu) (a/b)^3)`` (thick-shell
-Lame solution), i.e. an error of about ``0.6 (a/b)^3`` at ``nu = 0.25``:
-3 % for a biofilm of radius 6 um (a few hundred cells) in the default
-``gel_extent`` of 36 um (``b = 18`` um), 0.5 % at ``b = 33`` um.  Each scene
-takes ``gel_extent`` (um, the side of a cube, or ``(Lx, Ly, Lz)``); choose
-``b >= 3 a`` at the largest biofilm radius ``a`` of the run for an error
-below 2.5 %.
+spheres.  A biofilm of radius ``a`` pushes on the gel like a pressurised
+cavity; with the gel held fixed at distance ``b`` the thick-shell Lame
+solution makes the confinement too stiff by about ``2.1 (a/b)^3``
+(``nu = 0.22``; a traction-free surface makes it too soft by about
+``1.9 (a/b)^3``; :func:`asefilm.gel.confinement_error` gives both exactly).
+The G-I box is anchored at its lateral faces and free at top and bottom,
+between the two: 8 % (fixed) / 7 % (free) for a biofilm of radius 6 um in
+the default ``gel_extent`` of 36 um (``b = 18`` um); 5 % needs ``b >= 3.5 a``,
+2 % ``b >= 4.7 a``.  Each scene takes ``gel_extent`` (um, the side of a
+cube, or ``(Lx, Ly, Lz)``) and ``far_field``, a bound on that error with
+which the gel farther than the bound's ``b`` from the growing biofilm is
+held fixed and not evaluated (:class:`asefilm.gel.ActiveRegion`): the cost
+then follows the biofilm, not the box.
 """
 from __future__ import annotations
 
@@ -198,7 +202,7 @@ def _gel_scene(params, gel_params, seed, gel_extent, substrate, soft_cylinder, s
 
 
 def embedded(params: Parameters | None = None, *, seed=0, gel_extent=None, gel_params=None,
-             E_gel=None, skin=0.4, knockout=None):
+             E_gel=None, skin=0.4, knockout=None, far_field=None):
     """G-I: one founder cell at the centre of a cube of gel.
 
     Terms: ``cell_cell``, ``cell_gel``, ``gel_bonds``, ``gel_angles`` (no
@@ -218,6 +222,11 @@ def embedded(params: Parameters | None = None, *, seed=0, gel_extent=None, gel_p
         Shortcut for ``gel_params.replace(E_gel=...)``.
     knockout : {None, "gel"}
         ``"gel"`` sets the cell-gel adhesion ``gamma_cg`` to zero.
+    far_field : float, optional
+        Hold the gel far from the biofilm fixed, releasing it as the biofilm
+        grows, with this bound on the confinement-stiffness error (a
+        fraction, e.g. 0.05): :class:`asefilm.gel.ActiveRegion`, set as
+        ``atoms.calc.active_region``.  None (default): all the gel moves.
 
     Returns
     -------
@@ -227,11 +236,11 @@ def embedded(params: Parameters | None = None, *, seed=0, gel_extent=None, gel_p
     """
     atoms, calc = _gel_scene(params, gel_params, seed, gel_extent, False, None, skin,
                              knockout, E_gel)
-    return _finish(atoms, calc, "embedded", seed)
+    return _far_field(_finish(atoms, calc, "embedded", seed), far_field)
 
 
 def sandwiched(params: Parameters | None = None, *, seed=0, gel_extent=None, gel_params=None,
-               E_gel=None, skin=0.4, knockout=None, soft_cylinder=None):
+               E_gel=None, skin=0.4, knockout=None, soft_cylinder=None, far_field=None):
     """G-II: one founder lying on the glass substrate under gel.
 
     Terms: all six (cell-cell, cell-gel, gel network, cell-substrate,
@@ -252,7 +261,23 @@ def sandwiched(params: Parameters | None = None, *, seed=0, gel_extent=None, gel
     """
     atoms, calc = _gel_scene(params, gel_params, seed, gel_extent, True, soft_cylinder, skin,
                              knockout, E_gel)
-    return _finish(atoms, calc, "sandwiched", seed)
+    return _far_field(_finish(atoms, calc, "sandwiched", seed), far_field)
+
+
+def _far_field(atoms, tolerance):
+    if tolerance is None:
+        return atoms
+    from .gel import ActiveRegion
+    t = float(tolerance) if isinstance(tolerance, (int, float)) and not isinstance(
+        tolerance, bool) else float("nan")
+    if not (0 < t < 1):
+        raise ValueError(f"far_field must be None or a confinement-error bound in (0, 1), "
+                         f"got {tolerance!r}")
+    region = ActiveRegion(atoms, t)
+    region.update(atoms)
+    atoms.calc.active_region = region
+    atoms.info["far_field"] = t
+    return atoms
 
 
 class LateralCompression:

@@ -93,15 +93,18 @@ HERE = pathlib.Path(__file__).resolve().parent
 # settings
 #: scheme -> (allowed keys, defaults).  Units: timestep s, atol um, ftol pN.
 SCHEMES = {
-    "adaptive": (("timestep", "safety", "growth_speedup"),
-                 dict(timestep=30.0, safety=1.0, growth_speedup=1e3)),
-    "euler": (("timestep", "growth_speedup"),
-              dict(timestep=0.5, growth_speedup=1e3)),
-    "heun": (("timestep", "atol", "rtol", "growth_speedup"),
-             dict(timestep=30.0, atol=1e-4, rtol=1e-2, growth_speedup=1e3)),
-    "implicit": (("timestep", "ftol", "maxiter", "growth_speedup"),
-                 dict(timestep=15.0, ftol=1e-5, maxiter=500, growth_speedup=1.0)),
+    "adaptive": (("timestep", "safety", "growth_speedup", "far_field"),
+                 dict(timestep=30.0, safety=1.0, growth_speedup=1e3, far_field=0.0)),
+    "euler": (("timestep", "growth_speedup", "far_field"),
+              dict(timestep=0.5, growth_speedup=1e3, far_field=0.0)),
+    "heun": (("timestep", "atol", "rtol", "growth_speedup", "far_field"),
+             dict(timestep=30.0, atol=1e-4, rtol=1e-2, growth_speedup=1e3, far_field=0.0)),
+    "implicit": (("timestep", "ftol", "maxiter", "growth_speedup", "far_field"),
+                 dict(timestep=15.0, ftol=1e-5, maxiter=500, growth_speedup=1.0,
+                      far_field=0.0)),
 }
+#: ``far_field`` (every scheme, gel scenes): the confinement-error bound of the
+#: frozen far field (:class:`asefilm.gel.ActiveRegion`); 0: all the gel moves
 
 #: the preset list, per scheme (edit here); each entry overrides the defaults
 PRESETS = {
@@ -178,6 +181,8 @@ def label(s):
         parts.append(f"atol={_g(s['atol'])} rtol={_g(s['rtol'])}")
     else:
         parts.append(f"dt={_g(s['timestep'])} ftol={_g(s['ftol'])}")
+    if s.get("far_field"):
+        parts.append(f"ff={_g(s['far_field'])}")
     return " ".join(parts)
 
 
@@ -232,12 +237,12 @@ class LineageGrowth(Growth):
         return j
 
 
-def build_scene(scene, seed, gel_extent, E_gel):
+def build_scene(scene, seed, gel_extent, E_gel, far_field=0.0):
     from asefilm import scenes
     if scene == "free":
         return scenes.free_growth(seed=seed)
     fn = scenes.embedded if scene == "GI" else scenes.sandwiched
-    return fn(seed=seed, gel_extent=gel_extent, E_gel=E_gel)
+    return fn(seed=seed, gel_extent=gel_extent, E_gel=E_gel, far_field=far_field or None)
 
 
 def make_dynamics(setting, atoms, seed):
@@ -308,7 +313,7 @@ def frame_observables(frames, substrate):
 def run_one(setting, scene, seed, grid, gel_extent, E_gel, stress_per_speedup, max_wall):
     """One run; returns a dict of series, wall time, steps, evaluations, status."""
     from asefilm.dynamics import SimulationUnstable
-    atoms = build_scene(scene, seed, gel_extent, E_gel)
+    atoms = build_scene(scene, seed, gel_extent, E_gel, setting.get("far_field", 0.0))
     dyn = make_dynamics(setting, atoms, seed)
     scale = 1.0 / setting["growth_speedup"] if stress_per_speedup else 1.0
     frames, N, p, te = [], [], [], []
