@@ -36,6 +36,7 @@ import numpy as np
 from .agents import CELL, GEL
 from .dynamics import OverdampedDynamics, SimulationUnstable
 from .kernels.integrate import advance, step_displacements
+from .kernels.integrate import dot as _dot
 
 __all__ = ["EulerDynamics", "HeunDynamics", "ImplicitDynamics", "ImplicitSolveError"]
 
@@ -101,19 +102,19 @@ def _lbfgs(fun, y, gtol, maxiter, m=10, fnoise=0.0, maxfar=3, start=None):
         d = -g
         alphas = []
         for s_, y_, r_ in zip(reversed(S), reversed(Y), reversed(rho)):
-            a = r_ * (s_ @ d)
+            a = r_ * _dot(s_, d)
             alphas.append(a)
             d = d - a * y_
         if S:
-            d = d * (S[-1] @ Y[-1]) / (Y[-1] @ Y[-1])
+            d = d * (_dot(S[-1], Y[-1]) / _dot(Y[-1], Y[-1]))
         for (s_, y_, r_), a in zip(zip(S, Y, rho), reversed(alphas)):
-            b = r_ * (y_ @ d)
+            b = r_ * _dot(y_, d)
             d = d + (a - b) * s_
-        slope = g @ d
+        slope = _dot(g, d)
         if not slope < 0:  # not a descent direction: restart from the gradient
             S, Y, rho = [], [], []
             d = -g
-            slope = g @ d
+            slope = _dot(g, d)
         t = 1.0
         for trial in range(40):
             y1 = y + t * d
@@ -138,7 +139,7 @@ def _lbfgs(fun, y, gtol, maxiter, m=10, fnoise=0.0, maxfar=3, start=None):
             break
         sk = y1 - y
         yk = g1 - g
-        sy = sk @ yk
+        sy = _dot(sk, yk)
         if sy > 1e-300:
             S.append(sk)
             Y.append(yk)
@@ -596,7 +597,7 @@ class ImplicitDynamics(_Scheme):
         M = calc.get_property("torques", atoms)
         self.nevaluations += 1
         Aq = sysd["diag"] * q if A is None else A @ q
-        phi = (E - E0) + 0.5 * float(q @ Aq) / dt - float(sysd["fnc"] @ q)
+        phi = (E - E0) + 0.5 * _dot(q, Aq) / dt - _dot(sysd["fnc"], q)
         g = Aq / dt - sysd["fnc"]
         g[:nt] -= F[imov].ravel()
         g[nt:] -= _left_jacobian_T(qr, M[irot]).ravel()

@@ -9,9 +9,10 @@ scenes (:class:`asefilm.integrators.ImplicitDynamics`, see README) in a
     python benchmarks/bench_scale.py --smoke
 
 The gel region: ``--gel-extent`` (um, cube side).  Its error on the
-confinement is stated by :mod:`asefilm.scenes` (``0.6 (a/b)^3`` for a
-biofilm of radius ``a`` in a box of half-side ``b``); the table reports the
-final gyration radius and that estimate.  A progress line is printed every
+confinement (:func:`asefilm.gel.confinement_error`, about ``2 (a/b)^3`` for
+a biofilm of radius ``a`` in a box of half-side ``b``) is in the table, with
+the final gyration radius.  ``--far-field`` (default 0.05) holds the gel
+beyond the radius of that error bound fixed (:class:`asefilm.gel.ActiveRegion`).  A progress line is printed every
 ``--report`` cells; the run stops at ``--cells`` or after ``--max-wall``
 seconds (then the row says so).  Writes benchmarks/results/scale.json (or
 scale-smoke.json).
@@ -29,6 +30,7 @@ import time
 import numpy as np
 
 from asefilm import scenes
+from asefilm.gel import confinement_error
 from asefilm.integrators import ImplicitDynamics
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
@@ -38,9 +40,12 @@ def peak_rss_mb():
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def run(cells, gel_extent, E_gel, timestep, ftol, speedup, seed, max_wall, report):
+def run(cells, gel_extent, E_gel, timestep, ftol, speedup, seed, max_wall, report,
+        far_field=None):
     t0 = time.perf_counter()
-    atoms = scenes.embedded(seed=seed, gel_extent=gel_extent, E_gel=E_gel)
+    atoms = scenes.embedded(seed=seed, gel_extent=gel_extent, E_gel=E_gel,
+                            far_field=far_field or None)
+    region = atoms.calc.active_region
     prep = time.perf_counter() - t0
     ngel = int(np.sum(atoms.arrays["species"] == 1))
     dyn = ImplicitDynamics(atoms, timestep, seed=seed, ftol=ftol, growth_speedup=speedup)
@@ -50,12 +55,13 @@ def run(cells, gel_extent, E_gel, timestep, ftol, speedup, seed, max_wall, repor
     def progress(d):
         if d.n_cells >= next_report[0]:
             wall = time.perf_counter() - t1
+            active = int(np.sum(~d.atoms.arrays["anchored"][:ngel]))
             log.append(dict(cells=d.n_cells, wall_s=wall, time_h=d.time / 3600,
                             steps=d.nsteps, evaluations=d.nevaluations,
-                            peak_rss_mb=peak_rss_mb()))
+                            peak_rss_mb=peak_rss_mb(), active_gel=active))
             print(f"  {d.n_cells:6d} cells  {wall:8.1f} s  t = {d.time / 3600:6.2f} h  "
                   f"{d.nsteps:6d} steps  {d.nevaluations:8d} evaluations  "
-                  f"{peak_rss_mb():7.0f} MB", flush=True)
+                  f"{active:8d} moving gel  {peak_rss_mb():7.0f} MB", flush=True)
             while next_report[0] <= d.n_cells:
                 next_report[0] += report
         if time.perf_counter() - t1 > max_wall:
@@ -72,12 +78,16 @@ def run(cells, gel_extent, E_gel, timestep, ftol, speedup, seed, max_wall, repor
     rg = float(np.sqrt(((x - x.mean(0)) ** 2).sum(1).mean())) if len(x) > 1 else 0.0
     a = rg * np.sqrt(5.0 / 3.0)  # radius of the uniform ball of that gyration radius
     b = 0.5 * gel_extent
+    box_err = confinement_error(a, b) if a < b else float("inf")
+    ff_err = region.error(atoms) if region is not None else 0.0
     return dict(cells_target=cells, cells=dyn.n_cells, status=status, gel_particles=ngel,
                 gel_extent_um=gel_extent, E_gel_Pa=E_gel, timestep_s=timestep, ftol_pN=ftol,
                 growth_speedup=speedup, seed=seed, prepare_s=prep, wall_s=wall,
                 growth_time_h=dyn.time / 3600, steps=dyn.nsteps,
                 evaluations=dyn.nevaluations, peak_rss_mb=peak_rss_mb(),
-                gyration_radius_um=rg, boundary_error_estimate=0.6 * (a / b) ** 3,
+                gyration_radius_um=rg, boundary_error_estimate=box_err,
+                far_field=far_field or 0.0, far_field_error=ff_err,
+                active_gel=int(np.sum(~atoms.arrays["anchored"][:ngel])),
                 progress=log)
 
 
@@ -92,15 +102,19 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--max-wall", type=float, default=7200.0)
     ap.add_argument("--report", type=int, default=50, help="progress line every N cells")
+    ap.add_argument("--far-field", type=float, default=0.05,
+                    help="confinement-error bound of the frozen far field "
+                         "(asefilm.gel.ActiveRegion); 0: all the gel moves")
     ap.add_argument("--smoke", action="store_true", help="2 cells in a 10 um gel (seconds)")
     a = ap.parse_args(argv)
     if a.smoke:
         a.cells, a.gel_extent, a.report, a.max_wall = 2, 10.0, 1, 120.0
     row = run(a.cells, a.gel_extent, a.E_gel, a.timestep, a.ftol, a.growth_speedup, a.seed,
-              a.max_wall, a.report)
+              a.max_wall, a.report, a.far_field)
     print(f"\nG-I, E_gel = {row['E_gel_Pa']:g} Pa, {row['gel_particles']} gel particles "
           f"({row['gel_extent_um']:g} um box), implicit dt = {row['timestep_s']:g} s, "
           f"ftol = {row['ftol_pN']:g} pN, c = {row['growth_speedup']:g}, "
+          f"far field {row['far_field']:g} ({row['active_gel']} moving at the end), "
           f"threads = {os.environ.get('NUMBA_NUM_THREADS', 'all')}")
     print(f"{'cells':>6s} {'wall s':>9s} {'growth h':>9s} {'steps':>7s} {'evals':>8s} "
           f"{'peak MB':>8s} {'Rg um':>6s} {'box err':>7s}  status")

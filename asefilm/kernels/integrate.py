@@ -87,3 +87,18 @@ def first_invalid(x, u, L, is_cell):
         if not (L[i] >= 0.0) or not math.isfinite(L[i]):
             return i, 2
     return -1, -1
+
+
+@njit(**dict(JIT, fastmath=True))
+def dot(a, b):
+    """``sum_i a_i b_i`` of two 1-D float64 arrays, serial.
+
+    Used by the solvers instead of ``a @ b``: numpy hands that to a threaded
+    BLAS, whose threads, competing with numba's and with other processes for
+    two cores, made a dot of 2e4 numbers take milliseconds instead of
+    microseconds (measured: 6.8 ms vs 14 us with ``OPENBLAS_NUM_THREADS=1``).
+    """
+    s = 0.0
+    for i in range(a.shape[0]):
+        s += a[i] * b[i]
+    return s
