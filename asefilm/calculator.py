@@ -288,8 +288,10 @@ class BiofilmCalculator(Calculator):
             K[gels] += self._gel_k
         if "cell_substrate" in terms and nc:
             from .kernels.substrate import cell_substrate_forces
-            e, f, t, w, touch = cell_substrate_forces(nc, x, u, h, r, p.E0, p.Sigma0, want_virial)
-            add(cells, e, f, t, w, _substrate_stiffness(x, u, h, r, p.E0))
+            e, f, t, w, touch = cell_substrate_forces(nc, x, u, h, r, p.E0, p.Sigma0,
+                                                      p.adhesion_width, want_virial)
+            add(cells, e, f, t, w, _substrate_stiffness(x, u, h, r, p.E0, p.Sigma0,
+                                                        p.adhesion_width))
         if "gel_substrate" in terms and xs is not None and len(xs):
             from .kernels.substrate import gel_substrate_forces
             e, f, w, touch = gel_substrate_forces(len(xs), xs, rs, p.E1, p.Sigma1, want_virial)
@@ -375,10 +377,13 @@ def _gel_stiffness(gel) -> np.ndarray:
     return k
 
 
-def _substrate_stiffness(x, u, h, r, E0):
+def _substrate_stiffness(x, u, h, r, E0, Sigma0=0.0, width=0.0):
     """Vertical contact stiffness bound of eq. (7) per rod (pN/um):
     ``2 E0 R^(1/2) (R^(1/2) w l + (1 - w) D^(1/2))`` with ``w = |n_par|^2``,
-    ``l`` the length of the rod in contact and ``D`` its deepest overlap."""
+    ``l`` the length of the rod in contact and ``D`` its deepest overlap;
+    plus, for the adhesion step smoothed over ``width`` (eq. (10)), the bound
+    ``Sigma0 pi R |n_z| (H_e'(d_1) + H_e'(d_2))`` of its curvature, ``d_1, d_2``
+    the overlaps at the rod ends (non-zero while an end lies in the band)."""
     nz = u[:, 2]
     w = 1.0 - nz**2
     d1 = r - (x[:, 2] - h * nz)
@@ -388,4 +393,9 @@ def _substrate_stiffness(x, u, h, r, E0):
     span = np.abs(d1 - d2)
     frac = np.where(span > 1e-12, np.clip(D / np.maximum(span, 1e-12), 0, 1), (lo > 0) * 1.0)
     ell = 2 * h * np.where(lo > 0, 1.0, frac)
-    return 2 * E0 * np.sqrt(r) * (np.sqrt(r) * w * ell + (1 - w) * np.sqrt(D) + 0.0)
+    k = 2 * E0 * np.sqrt(r) * (np.sqrt(r) * w * ell + (1 - w) * np.sqrt(D) + 0.0)
+    if width > 0.0 and Sigma0 > 0.0:
+        t1 = np.clip(d1 / width, 0.0, 1.0)
+        t2 = np.clip(d2 / width, 0.0, 1.0)
+        k = k + Sigma0 * np.pi * r * np.abs(nz) * 6.0 * (t1 * (1 - t1) + t2 * (1 - t2)) / width
+    return k

@@ -139,6 +139,13 @@ class Parameters(RangeChecked):
         paper; 10 puts the equilibrium overlap of a flat cell at 0.044 um and
         of a vertical one at 0.17 um, inside the shell (the substrate law
         has no hard core). 0 knocks substrate adhesion out.
+    adhesion_width : float, um
+        Width over which the cell-substrate adhesion H(delta) of eq. (10)
+        switches on; 0 is the printed step. Not in the paper; 0.01 (a cubic
+        smoothstep, C1) is well below the equilibrium overlaps 0.044 (flat)
+        and 0.17 (vertical), so equilibria with every overlap above it are
+        unchanged, and removes the force jump at lift-off that stalls the
+        implicit solver.
     eta1 : float, Pa s
         Substrate friction coefficient, eq. (15)-(16). Paper: 2e5.
     E1 : float, Pa
@@ -168,6 +175,8 @@ class Parameters(RangeChecked):
         "pN/um", "cell-gel adhesion energy", 0.0, None, low_open=False))
     Sigma0: float = field(default=10.0, metadata=_meta(
         "pN/um", "cell-substrate adhesion energy", 0.0, None, low_open=False))
+    adhesion_width: float = field(default=0.01, metadata=_meta(
+        "um", "cell-substrate adhesion width", 0.0, None, low_open=False))
     eta1: float = field(default=2.0e5, metadata=_meta(
         "Pa s", "substrate friction coefficient", 0.0, None, low_open=False))
     E1: float = field(default=5.0e3, metadata=_meta("Pa", "gel-substrate stiffness", 0.0))

@@ -4,7 +4,8 @@
   algebra in numpy;
 * cell-substrate, eq. (7)-(12), and substrate friction, eq. (15)-(16): the
   printed integrals evaluated by adaptive quadrature (``scipy.integrate.quad``,
-  with the algebraic end-point weight where ``delta(s)`` vanishes), and the
+  with the algebraic end-point weight where ``delta(s)`` vanishes; the step of
+  eq. (10) smoothed over ``adhesion_width``, split where ``delta`` reaches it), and the
   exact derivatives written as integrals of the force density plus the
   boundary and weight terms (see :mod:`asefilm.kernels.substrate`);
 * gel-substrate: the printed formula.
@@ -19,6 +20,7 @@ import numpy as np
 from scipy import integrate
 
 __all__ = ["hertz_gel_reference", "cellgel_reference", "cell_substrate_reference",
+           "smooth_step_reference",
            "friction_reference", "gel_substrate_reference"]
 
 Z = np.array([0.0, 0.0, 1.0])
@@ -121,8 +123,20 @@ def _int_delta_pow(phi, p, c, b, interval):
     return quad(phi, 1e-13 * size, 1e-12)
 
 
-def cell_substrate_reference(x, n, L, R, E0, Sigma0):
-    """One rod against the plane z = 0.
+def smooth_step_reference(d, e):
+    """``(H_e(d), H_e'(d))`` of the smoothed step of eq. (10), ``e > 0``:
+    0 below 0, 1 above ``e``, ``t^2 (3 - 2t)`` with ``t = d/e`` between."""
+    if d <= 0:
+        return 0.0, 0.0
+    if d >= e:
+        return 1.0, 0.0
+    t = d / e
+    return t * t * (3 - 2 * t), 6 * t * (1 - t) / e
+
+
+def cell_substrate_reference(x, n, L, R, E0, Sigma0, adhesion_width=0.01):
+    """One rod against the plane z = 0; ``adhesion_width`` (um) smooths the
+    step of eq. (10) (0: the printed step, a point force at the detachment point).
 
     Returns (energy pN um, force (3,) pN, torque (3,) pN um, virial (3, 3) pN um).
     """
@@ -138,10 +152,24 @@ def cell_substrate_reference(x, n, L, R, E0, Sigma0):
     lin = lambda s: s
     I = lambda phi, p: _int_delta_pow(phi, p, c, b, iv)
     sR = math.sqrt(R)
-    ell = sb - sa
+    e = adhesion_width
+    if e > 0:
+        # the step and its force density, by quadrature split where delta = e
+        cut = [s for s in ((c - e) / b,) if b != 0 and sa < s < sb]
+
+        def Hq(f):
+            kw = dict(points=cut or None, limit=200)
+            size = integrate.quad(lambda s: abs(f(s)), sa, sb, epsabs=0.0, epsrel=1e-6, **kw)[0]
+            return integrate.quad(f, sa, sb, epsabs=1e-13 * size, epsrel=1e-12, **kw)[0]
+        step = Hq(lambda s: smooth_step_reference(c - b * s, e)[0])
+        dstep = [Hq(lambda s, f=f: f(s) * smooth_step_reference(c - b * s, e)[1])
+                 for f in (one, lin, lambda s: c - b * s)]
+    else:
+        step = sb - sa
+        dstep = [0.0, 0.0, 0.0]
     # eq. (7) and (10)
     E_el = E0 * sR * (sR * w * I(one, 2) + 4 / 3 * (1 - w) * I(one, 1.5))
-    E_ad = -Sigma0 * (sR * w * I(one, 0.5) + math.pi * R * (1 - w) * ell)
+    E_ad = -Sigma0 * (sR * w * I(one, 0.5) + math.pi * R * (1 - w) * step)
     # force density along the axis, dF_z/ds = g'(delta(s)), and its integral
     Fz = E0 * sR * (2 * sR * w * I(one, 1) + 2 * (1 - w) * I(one, 0.5)) \
         - Sigma0 * 0.5 * sR * w * I(one, -0.5)
@@ -149,16 +177,21 @@ def cell_substrate_reference(x, n, L, R, E0, Sigma0):
         - Sigma0 * 0.5 * sR * w * I(lin, -0.5)          # int s dF
     Md = E0 * sR * (2 * sR * w * I(one, 2) + 2 * (1 - w) * I(one, 1.5)) \
         - Sigma0 * 0.5 * sR * w * I(one, 0.5)            # int delta dF
-    if zero is not None:
-        # the Heaviside term's jump -Sigma0 pi R (1-w) at the detachment
+    # the step's force density -Sigma0 pi R (1-w) H_e'(delta)
+    fH = -Sigma0 * math.pi * R * (1 - w)
+    Fz += fH * dstep[0]
+    Ms += fH * dstep[1]
+    Md += fH * dstep[2]
+    if zero is not None and e == 0:
+        # the printed step's jump -Sigma0 pi R (1-w) at the detachment
         # point s0, where |d delta/ds| = |b|: a point force
         s0 = sb if zero == "b" else sa
-        fpt = -Sigma0 * math.pi * R * (1 - w) / abs(b)
+        fpt = fH / abs(b)
         Fz += fpt
         Ms += s0 * fpt
     # torque: moment of the force distribution + derivative of the weights
     dEdw = E0 * sR * (sR * I(one, 2) - 4 / 3 * I(one, 1.5)) \
-        - Sigma0 * (sR * I(one, 0.5) - math.pi * R * ell)
+        - Sigma0 * (sR * I(one, 0.5) - math.pi * R * step)
     dw = -2 * b * np.cross(n, Z)        # d w / d theta for a rotation theta
     T = Ms * np.cross(n, Z) - dEdw * dw
     F = Fz * Z

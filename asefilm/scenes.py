@@ -293,6 +293,10 @@ class LateralCompression:
         calc = atoms.calc
         if not isinstance(calc, BiofilmCalculator) or calc.gel is None:
             raise ValueError("LateralCompression needs a scene with gel (embedded or sandwiched)")
+        if getattr(calc, "active_region", None) is not None:
+            raise ValueError("LateralCompression moves the box's anchored faces, which a frozen "
+                             "far field would not pass on to the biofilm: build the scene with "
+                             "far_field=None")
         s = float(strain)
         if not (math.isfinite(s) and 0.0 <= s < 1.0):
             raise ValueError(f"strain must be in [0, 1), got {strain!r}")

@@ -27,6 +27,10 @@ def parser(description, cells=60, gel_extent=16.0, speedup=1e3):
                     help="step (implicit) or largest step (adaptive), s")
     ap.add_argument("--ftol", type=float, default=1e-2,
                     help="residual force of an implicit solve (pN)")
+    ap.add_argument("--far-field", type=float, default=0.05,
+                    help="gel scenes: confinement-error bound of the frozen far field "
+                         "(asefilm.gel.ActiveRegion; gel beyond its radius is held fixed "
+                         "and not evaluated); 0: all the gel moves")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--interval", type=int, default=None,
                     help="steps between frames (default: 10 implicit, 400 adaptive)")

@@ -18,11 +18,13 @@ def main():
     args = ap.parse_args()
     ext = (args.gel_extent, args.gel_extent, args.height)
     for ko in ("substrate", "gel", "both"):
-        grow(scenes.sandwiched(seed=args.seed, gel_extent=ext, E_gel=1e4, knockout=ko),
+        grow(scenes.sandwiched(seed=args.seed, gel_extent=ext, E_gel=1e4, knockout=ko,
+                               far_field=args.far_field or None),
              f"knockout-{ko}", args)
-    grow(scenes.sandwiched(seed=args.seed, gel_extent=ext, E_gel=2e4, soft_cylinder=(10.0, 8.0)),
+    grow(scenes.sandwiched(seed=args.seed, gel_extent=ext, E_gel=2e4, soft_cylinder=(10.0, 8.0),
+                           far_field=args.far_field or None),
          "soft-cylinder", args)
-    atoms = scenes.sandwiched(seed=args.seed, gel_extent=ext, E_gel=1e4)
+    atoms = scenes.sandwiched(seed=args.seed, gel_extent=ext, E_gel=1e4)  # all gel moves
     squeeze = scenes.LateralCompression(atoms, strain=0.2, time=args.compress_at * 3600, ramp=60.0)
     grow(atoms, "lateral-compression", args, callbacks=[squeeze])
 

@@ -170,3 +170,8 @@ def test_active_region_bad_input():
     with pytest.raises(ValueError, match="a < b"):
         confinement_error(2.0, 1.0)
     assert math.isfinite(frozen_radius(1.0, 0.5))
+
+
+def test_lateral_compression_refuses_a_frozen_far_field(gi):
+    with pytest.raises(ValueError, match="far_field=None"):
+        scenes.LateralCompression(gi, 0.2, 100.0)

@@ -5,11 +5,14 @@ import numpy as np
 import pytest
 
 from asefilm.kernels import substrate as S
+from asefilm.parameters import ParameterError, Parameters
 from asefilm.reference_confinement import (cell_substrate_reference, friction_reference,
                                            gel_substrate_reference)
 
 E0, R, SIG = 300.0, 0.8, 10.0
 ETA1 = 2e5
+#: the model's adhesion width (um) of the smoothed step of eq. (10)
+EW = Parameters().adhesion_width
 
 
 def unit(v):
@@ -23,8 +26,9 @@ def rot(axis, ang):
     return np.eye(3) + math.sin(ang) * K + (1 - math.cos(ang)) * K @ K
 
 
-def one(x, n, L, Sigma0=SIG, E0=E0, R=R):
-    e, f, t, w, touch = S.cell_substrate([x], [n], [L], [R], E0=E0, Sigma0=Sigma0)
+def one(x, n, L, Sigma0=SIG, E0=E0, R=R, width=EW):
+    e, f, t, w, touch = S.cell_substrate([x], [n], [L], [R], E0=E0, Sigma0=Sigma0,
+                                         adhesion_width=width)
     return e[0], f[0], t[0], w[0], touch[0]
 
 
@@ -33,8 +37,19 @@ def tilt(theta):
     return np.array([math.cos(theta), 0.0, math.sin(theta)])
 
 
-# geometries: (centre height z, director, L); the finite-difference step is
-# 1e-6 um (rad) but at most 1e-3 of the smallest length scale of the contact
+def z_upper(n, L, d):
+    """Centre height at which the upper rod end overlaps the plane by ``d``."""
+    return R - d - abs(n[2]) * L / 2
+
+
+def z_lower(n, L, d):
+    """Centre height at which the lower rod end overlaps the plane by ``d``."""
+    return R - d + abs(n[2]) * L / 2
+
+
+# geometries: (centre height z, director, L[, step, width]); the finite-difference
+# step is 1e-6 um (rad) but at most 1e-3 of the smallest length scale of the
+# contact; the width is the model's unless given
 CASES = {
     "flat": (0.7, tilt(0.0), 2.0),
     "tilted_partial": (0.9, tilt(0.3), 2.4),
@@ -45,6 +60,29 @@ CASES = {
     "nz_near_0_full": (0.7, unit([1.0, 0.3, 1e-9]), 2.0),
     "nz_near_0_partial": (0.8 - 0.5e-5, unit([1.0, 0.0, 1e-5]), 2.0, 1e-8),
     "nz_near_0_series_edge": (0.75, unit([1.0, 0.0, 0.0166]), 2.0),
+    # printed step, e = 0
+    "tilted_partial_printed": (0.9, tilt(0.3), 2.4, 1e-6, 0.0),
+    "partly_lifted_printed": (0.8, unit([1.0, 0.5, -0.2]), 3.0, 1e-6, 0.0),
+    "vertical_printed": (0.8 + 1.0 - 0.15, tilt(math.pi / 2), 2.0, 1e-6, 0.0),
+    # overlaps inside the smoothing band 0 < delta < e
+    "lower_end_in_band": (z_lower(tilt(0.3), 2.4, 0.5 * EW), tilt(0.3), 2.4),
+    "lower_end_in_band_reversed": (z_lower(tilt(0.3), 2.4, 0.3 * EW), -tilt(0.3), 2.4),
+    "both_ends_in_band": (R - 0.5 * EW, unit([1.0, 0.4, 1e-3]), 2.0),
+    "detachment_inside_near_end": (z_upper(tilt(0.05), 2.0, -0.3 * EW), tilt(0.05), 2.0),
+    # at the end itself the printed R^1/2 w delta^1/2 term makes F_z ~ const +
+    # C d_end^1/2, a central difference error C eps^1/2: checked against the
+    # quadrature there instead, and here at d_end = -+e/100
+    "detachment_just_inside_end": (z_upper(tilt(0.05), 2.0, -0.01 * EW), tilt(0.05), 2.0),
+    "detachment_just_beyond_end": (z_upper(tilt(0.05), 2.0, 0.01 * EW), tilt(0.05), 2.0),
+    "detachment_beyond_end": (z_upper(tilt(0.05), 2.0, 0.5 * EW), tilt(0.05), 2.0),
+    "detachment_beyond_end_wide": (z_upper(tilt(0.2), 2.0, 0.02), tilt(0.2), 2.0, 1e-6, 0.05),
+    "vertical_tip_in_band": (z_lower(tilt(math.pi / 2), 2.0, 0.5 * EW), tilt(math.pi / 2), 2.0),
+    "near_vertical_tip_in_band": (z_lower(unit([0.05, 0.02, 1.0]), 2.0, 0.7 * EW),
+                                  unit([0.05, 0.02, 1.0]), 2.0),
+    "nz_near_0_in_band": (R - 0.5 * EW, unit([1.0, 0.3, 1e-7]), 2.0, 1e-8),
+    "nz_0_in_band": (R - 0.5 * EW, np.array([0.6, 0.8, 0.0]), 2.0, 1e-8),
+    # the edge delta = e of the band at s = 0.3 um on a nearly flat rod
+    "nz_near_0_band_edge_inside": (R - EW - 0.3e-5, unit([1.0, 0.0, 1e-5]), 2.0, 1e-8),
 }
 
 
@@ -53,31 +91,67 @@ def test_finite_differences(name):
     """Force and torque are the exact derivatives of E(z, n).
 
     Central differences: truncation ~ (eps/delta)^2 and round-off
-    ~ 1e-16 |E|/eps, both below 1e-6 of the force scale.
+    ~ 1e-16 |E|/eps, both below 1e-6 of the force scale; in the band the
+    third derivative of the step term is ~ Sigma0 pi R |n_z| 6/e^2, a
+    truncation ~ 1e-7 pN.
     """
-    z, n, L, *eps = CASES[name]
-    eps = eps[0] if eps else 1e-6
+    z, n, L, *rest = CASES[name]
+    eps = rest[0] if rest else 1e-6
+    width = rest[1] if len(rest) > 1 else EW
     x = np.array([0.3, -0.2, z])
-    e, f, t, w, touch = one(x, n, L)
+    e, f, t, w, touch = one(x, n, L, width=width)
     assert touch
     scale = np.abs(f).max() + np.abs(t).max()
     fd_f = np.zeros(3)
     for k in range(3):
         d = np.zeros(3)
         d[k] = eps
-        fd_f[k] = -(one(x + d, n, L)[0] - one(x - d, n, L)[0]) / (2 * eps)
+        ep = one(x + d, n, L, width=width)[0]
+        em = one(x - d, n, L, width=width)[0]
+        fd_f[k] = -(ep - em) / (2 * eps)
     fd_t = np.zeros(3)
     for k in range(3):
         ax = np.eye(3)[k]
-        ep = one(x, rot(ax, eps) @ n, L)[0]
-        em = one(x, rot(ax, -eps) @ n, L)[0]
+        ep = one(x, rot(ax, eps) @ n, L, width=width)[0]
+        em = one(x, rot(ax, -eps) @ n, L, width=width)[0]
         fd_t[k] = -(ep - em) / (2 * eps)
     np.testing.assert_allclose(f, fd_f, rtol=0, atol=2e-6 * scale)
     np.testing.assert_allclose(t, fd_t, rtol=0, atol=2e-6 * scale)
     assert f[0] == 0 and f[1] == 0 and t[2] == 0
 
 
-def test_against_quadrature_reference():
+def test_band_cases_exercise_the_smoothing():
+    """The band cases above lie where the smoothed and the printed step differ
+    (else their finite differences would test nothing new)."""
+    for name, (z, n, L, *rest) in CASES.items():
+        if "band" not in name and "detachment" not in name:
+            continue
+        width = rest[1] if len(rest) > 1 else EW
+        if abs(n[2]) < 1e-4:   # the step term has the weight 1 - w = n_z^2
+            continue
+        x = [0.0, 0.0, z]
+        a, b = one(x, n, L, width=width), one(x, n, L, width=0.0)
+        diff = abs(a[0] - b[0]) + np.abs(a[1] - b[1]).max() + np.abs(a[2] - b[2]).max()
+        # at least the energy shift Sigma0 pi R |n_z| e/2 of a detachment point
+        assert diff > SIG * math.pi * R * abs(n[2]) * width, name
+
+
+def _compare_with_reference(x, u, L, width, tol=1e-9):
+    e, f, t, w, touch = S.cell_substrate(x, u, L, np.full(len(x), R), E0=E0, Sigma0=SIG,
+                                         adhesion_width=width)
+    for i in range(len(x)):
+        er, fr, tr, wr = cell_substrate_reference(x[i], u[i], L[i], R, E0, SIG, width)
+        sc = abs(er) + np.abs(fr).max() + 1e-3
+        assert abs(e[i] - er) <= tol * sc
+        np.testing.assert_allclose(f[i], fr, rtol=0, atol=tol * sc)
+        np.testing.assert_allclose(t[i], tr, rtol=0, atol=tol * sc)
+        np.testing.assert_allclose(w[i], wr, rtol=0, atol=tol * sc)
+        assert touch[i] == (er != 0.0)
+    return touch
+
+
+@pytest.mark.parametrize("width", [0.0, EW, 0.1])
+def test_against_quadrature_reference(width):
     """Closed forms equal the printed integrals by adaptive quadrature
     (relative accuracy 1e-12 requested) on random rods of every orientation."""
     rng = np.random.default_rng(7)
@@ -90,25 +164,66 @@ def test_against_quadrature_reference():
     zmin = R - 0.3 - np.abs(u[:, 2]) * L / 2
     z = rng.uniform(zmin, R + 0.3 + np.abs(u[:, 2]) * L / 2)
     x = np.column_stack([rng.normal(size=n_rods), rng.normal(size=n_rods), z])
-    e, f, t, w, touch = S.cell_substrate(x, u, L, np.full(n_rods, R), E0=E0, Sigma0=SIG)
+    touch = _compare_with_reference(x, u, L, width)
     assert 30 < touch.sum() < n_rods
-    for i in range(n_rods):
-        er, fr, tr, wr = cell_substrate_reference(x[i], u[i], L[i], R, E0, SIG)
-        sc = abs(er) + np.abs(fr).max() + 1e-3
-        assert abs(e[i] - er) <= 1e-9 * sc
-        np.testing.assert_allclose(f[i], fr, rtol=0, atol=1e-9 * sc)
-        np.testing.assert_allclose(t[i], tr, rtol=0, atol=1e-9 * sc)
-        np.testing.assert_allclose(w[i], wr, rtol=0, atol=1e-9 * sc)
-        assert touch[i] == (er != 0.0)
 
 
-def test_vertical_limit_is_hertz_sphere_on_plane():
+def _end_exactly_on_plane(z, nz, L):
+    """(z', L') near (z, L) with ``(R - z') - nz L'/2 == 0`` in floating point."""
+    for _ in range(200):
+        c = R - z
+        h = c / nz
+        for _ in range(8):
+            if c - nz * h == 0.0:
+                return z, 2 * h
+            h = np.nextafter(h, -np.inf if c - nz * h < 0 else np.inf)
+        z = np.nextafter(z, np.inf)
+    raise AssertionError("no exact end contact found")
+
+
+@pytest.mark.parametrize("width", [EW, 0.05])
+def test_against_quadrature_reference_in_the_band(width):
+    """Kernel = quadrature where end overlaps lie in the band 0 < delta < e:
+    the lower end only (first contact), the upper end with the lower one deep
+    (detachment point just inside, exactly at or beyond the rod end), both ends
+    (nearly flat rods), for every orientation including n_z -> 0 and 1."""
+    rng = np.random.default_rng(8)
+    m = 90
+    u = rng.normal(size=(m, 3))
+    u[:15, 2] *= 1e-4
+    u[15:25, 2] *= 3e-3
+    u[25:30, :2] *= 1e-3
+    u[30, :] = [0.0, 0.0, 1.0]
+    u /= np.linalg.norm(u, axis=1)[:, None]
+    L = rng.uniform(0.3, 3.6, m)
+    nz = np.abs(u[:, 2])
+    kind = np.arange(m) % 3
+    d_low = np.where(kind == 0, rng.uniform(0, width, m), rng.uniform(width, 0.2, m))
+    d_up = np.where(kind == 2, rng.uniform(-width, width, m), d_low - nz * L)
+    d_low = np.where(kind == 2, d_up + nz * L, d_low)
+    x = np.column_stack([rng.normal(size=m), rng.normal(size=m), R - d_low + nz * L / 2])
+    # detachment point exactly at the upper rod end: c - n_z L/2 == 0 in floats
+    for i in (29, 32, 47, 56, 74, 89):
+        u[i] *= np.sign(u[i, 2])
+        x[i, 2], L[i] = _end_exactly_on_plane(R - nz[i] * L[i] / 2, u[i, 2], L[i])
+        d_up[i] = 0.0
+    touch = _compare_with_reference(x, u, L, width)
+    in_band = ((d_low > 0) & (d_low < width)) | ((d_up > 0) & (d_up < width))
+    np.testing.assert_array_equal(touch, np.maximum(d_low, d_up) > 0)
+    assert in_band.sum() > m // 3
+
+
+@pytest.mark.parametrize("width", [0.0, EW])
+def test_vertical_limit_is_hertz_sphere_on_plane(width):
     """w = 0 and tip overlap D: E = 8/15 E0 R^1/2 D^5/2 - Sigma0 pi R D,
-    F_z = 4/3 E0 R^1/2 D^3/2 - Sigma0 pi R, no torque."""
+    F_z = 4/3 E0 R^1/2 D^3/2 - Sigma0 pi R, no torque; the smoothed step
+    (D >= e) shifts the energy by Sigma0 pi R e/2 (int_0^D H_e = D - e/2)
+    and leaves the force as it is."""
     L, D = 2.0, 0.13
     x = np.array([0.0, 0.0, R + L / 2 - D])
-    e, f, t, w, touch = one(x, [0, 0, 1.0], L)
-    assert e == pytest.approx(8 / 15 * E0 * R**0.5 * D**2.5 - SIG * math.pi * R * D, rel=1e-12)
+    e, f, t, w, touch = one(x, [0, 0, 1.0], L, width=width)
+    assert e == pytest.approx(8 / 15 * E0 * R**0.5 * D**2.5 - SIG * math.pi * R * (D - width / 2),
+                              rel=1e-12)
     assert f[2] == pytest.approx(4 / 3 * E0 * R**0.5 * D**1.5 - SIG * math.pi * R, rel=1e-12)
     np.testing.assert_array_equal(t, 0.0)
     # without adhesion the force-weighted contact point W[:, 2]/F_z lies in
@@ -117,6 +232,110 @@ def test_vertical_limit_is_hertz_sphere_on_plane():
     s_c, zc = w[0, 2] / f[2], w[2, 2] / f[2]
     assert s_c == 0.0
     assert -L / 2 - R + D / 2 < zc < -L / 2 - R + D
+
+
+@pytest.mark.parametrize("width", [EW, 0.05])
+def test_force_continuous_where_the_printed_step_jumps(width):
+    """The printed step makes F_z jump by Sigma0 pi R |n_z| where the
+    detachment point reaches the rod end and at first contact; smoothed, the
+    force at end overlaps -1e-9 and +1e-9 um agrees to O(1e-9/e) relative.
+
+    Tilted rod (upper end crossing the plane, lower end deep): the
+    R^1/2 w delta^1/2 adhesion term is continuous but changes like
+    delta^1/2 at the end, by Sigma0 R^1/2 w dl^1/2/n_z in the force and
+    h times that in the moment about the centre; that is subtracted.
+    """
+    dl = 1e-9
+    th = 0.3
+    n, L = tilt(th), 2.4
+    b, w, h = math.sin(th), math.cos(th) ** 2, L / 2
+    root = SIG * R**0.5 * w * math.sqrt(dl) / b
+    nxz = np.cross(n, [0.0, 0.0, 1.0])
+    for wd, jumps in ((width, False), (0.0, True)):
+        ep, fp, tp, _, _ = one([0, 0, z_upper(n, L, dl)], n, L, width=wd)
+        em, fm, tm, _, _ = one([0, 0, z_upper(n, L, -dl)], n, L, width=wd)
+        df = abs(fp[2] - fm[2] - root)
+        dt = np.abs(tp - tm - h * root * nxz).max()
+        if jumps:   # the printed step: the jump this removes (|n x z| = cos th)
+            assert df == pytest.approx(SIG * math.pi * R * b, rel=1e-5)
+            assert dt == pytest.approx(h * SIG * math.pi * R * b * math.cos(th), rel=1e-5)
+        else:
+            assert df <= dl / wd * abs(fp[2])
+            assert dt <= dl / wd * np.abs(tp).max()
+    # vertical rod, first contact of its tip
+    nv = np.array([0.0, 0.0, 1.0])
+    for wd, jumps in ((width, False), (0.0, True)):
+        fp = one([0, 0, z_lower(nv, 2.0, dl)], nv, 2.0, width=wd)[1][2]
+        fm = one([0, 0, z_lower(nv, 2.0, -dl)], nv, 2.0, width=wd)[1][2]
+        assert fm == 0.0
+        if jumps:
+            assert fp == pytest.approx(-SIG * math.pi * R, rel=1e-6)
+        else:
+            assert abs(fp) <= dl / wd * SIG * math.pi * R
+
+
+def test_smoothing_changes_nothing_where_every_overlap_exceeds_the_width():
+    """Whole rod in contact with both end overlaps >= e: H_e = 1 along the
+    rod, so energy, force, torque and virial are the printed step's."""
+    rng = np.random.default_rng(9)
+    m = 40
+    u = rng.normal(size=(m, 3))
+    u[:8, 2] *= 1e-6
+    u[8, 2] = 0.0
+    u /= np.linalg.norm(u, axis=1)[:, None]
+    L = rng.uniform(0.3, 3.6, m)
+    d_up = EW + rng.uniform(0.0, 0.1, m)
+    d_up[:3] = EW
+    x = np.column_stack([rng.normal(size=(m, 2)), z_upper(u.T, L, d_up)])
+    a = S.cell_substrate(x, u, L, np.full(m, R), E0=E0, Sigma0=SIG, adhesion_width=EW)
+    b = S.cell_substrate(x, u, L, np.full(m, R), E0=E0, Sigma0=SIG, adhesion_width=0.0)
+    assert a[4].all()
+    for p, q in zip(a[:4], b[:4]):
+        np.testing.assert_array_equal(p, q)
+
+
+def test_interior_detachment_point_force_unchanged_energy_shifted():
+    """Tilted rod touching with its lower end only, tip overlap D >= e:
+    int H_e(delta) ds = (D - e/2)/n_z, so the force is the printed one and the
+    energy rises by Sigma0 pi R (1 - w) e/(2 n_z) = Sigma0 pi R n_z e/2."""
+    for th in (0.1, 0.4, 1.2):
+        n, L = tilt(th), 2.4
+        for D in (EW, 0.05, 0.2):
+            x = [0.0, 0.0, z_lower(n, L, D)]
+            es, fs, ts, _, _ = one(x, n, L)
+            e0, f0, t0, _, _ = one(x, n, L, width=0.0)
+            assert fs[2] == pytest.approx(f0[2], rel=1e-13, abs=1e-13 * abs(fs[2]))
+            assert es - e0 == pytest.approx(SIG * math.pi * R * math.sin(th) * EW / 2, rel=1e-9)
+
+
+def test_substrate_stiffness_bounds_the_band_curvature():
+    """The calculator's stiffness bound adds the curvature of the smoothed
+    step, Sigma0 pi R n_z (H_e'(d_1) + H_e'(d_2)), d_k the end overlaps: for
+    one end in the band it is the exact d^2E/dz^2 of the step term (the
+    difference of the smoothed and the printed curvature, whose other terms
+    are the same), e.g. Sigma0 pi R n_z 3/(2e) at d = e/2."""
+    from asefilm.calculator import _substrate_stiffness
+    p = Parameters()
+
+    def curvature(x, n, L, width):   # d^2E/dz^2 = -dF_z/dz, central differences
+        eps = 1e-6
+        fz = [one(x + [0, 0, s], n, L, width=width)[1][2] for s in (-eps, eps)]
+        return -(fz[1] - fz[0]) / (2 * eps)
+    for th, end, frac in ((0.3, "up", 0.5), (0.05, "up", 0.3), (math.pi / 2, "low", 0.5),
+                          (0.3, "low", 0.8), (1.0, "up", 0.1)):
+        n, L = tilt(th), 2.4
+        z = z_upper(n, L, frac * EW) if end == "up" else z_lower(n, L, frac * EW)
+        x = np.array([0.0, 0.0, z])
+        args = (x[None], n[None], np.array([L / 2]), np.array([R]), p.E0)
+        k = _substrate_stiffness(*args, p.Sigma0, p.adhesion_width)[0]
+        k0 = _substrate_stiffness(*args)[0]
+        assert _substrate_stiffness(*args, p.Sigma0, 0.0)[0] == k0
+        t = frac
+        assert k - k0 == pytest.approx(SIG * math.pi * R * math.sin(th) * 6 * t * (1 - t) / EW,
+                                       rel=1e-12)
+        step = curvature(x, n, L, EW) - curvature(x, n, L, 0.0)
+        # FD truncation eps^2/6 of the third derivatives, ~1e-6 of the curvature
+        assert abs(step) == pytest.approx(k - k0, rel=1e-5)
 
 
 def test_flat_closed_form():
@@ -136,11 +355,13 @@ def test_printed_eq11_misses_detachment_factor():
     n = tilt(th)
     L = 2.4
     x = np.array([0, 0, R + math.sin(th) * L / 2 - 0.2])
-    f_ad = one(x, n, L)[1][2] - one(x, n, L, Sigma0=0.0)[1][2]
+    f_ad = one(x, n, L, width=0.0)[1][2] - one(x, n, L, Sigma0=0.0, width=0.0)[1][2]
     # the rest of eq. (11), by the reference quadrature with R^1/2 w term only
-    er, fr, _, _ = cell_substrate_reference(x, n, L, R, E0, SIG)
-    e0, f0, _, _ = cell_substrate_reference(x, n, L, R, E0, 0.0)
+    er, fr, _, _ = cell_substrate_reference(x, n, L, R, E0, SIG, 0.0)
+    e0, f0, _, _ = cell_substrate_reference(x, n, L, R, E0, 0.0, 0.0)
     assert f_ad == pytest.approx(fr[2] - f0[2], rel=1e-10)
+    # the smoothed step (tip overlap 0.2 > e) gives the same force
+    assert one(x, n, L)[1][2] == pytest.approx(one(x, n, L, width=0.0)[1][2], rel=1e-13)
     w = math.cos(th) ** 2
     D = 0.2
     # int 1/2 R^1/2 w delta^-1/2 ds = R^1/2 w D^1/2 / sin(th)
@@ -316,6 +537,16 @@ def test_error_messages():
         S.cell_substrate([[0, 0, 1.0]], [[1.0, 0, 0]], [2.0, 1.0], [R], E0=E0, Sigma0=1)
     assert str(ei.value) == "lengths must have shape (1), got (2,)"
     with pytest.raises(ValueError) as ei:
+        S.cell_substrate([[0, 0, 1.0]], [[1.0, 0, 0]], [2.0], [R], E0=E0, Sigma0=1,
+                         adhesion_width=-0.01)
+    assert str(ei.value) == "adhesion_width = -0.01 um is outside the allowed range [0, inf)"
+    with pytest.raises(ParameterError) as ei:
+        Parameters(adhesion_width=-0.01)
+    assert str(ei.value) == ("Parameters.adhesion_width (cell-substrate adhesion width, um) "
+                             "= -0.01 is outside the allowed range [0.0, inf)")
+    with pytest.raises(ParameterError, match=r"^Parameters\.adhesion_width must be finite"):
+        Parameters(adhesion_width=math.inf)
+    with pytest.raises(ValueError) as ei:
         S.gel_substrate([[0, 0, 1.0]], [1.0], E1=0.0, Sigma1=1)
     assert str(ei.value) == "E1 = 0.0 Pa is outside the allowed range (0, inf)"
 
@@ -328,9 +559,19 @@ def test_parallel_variants_equal_serial():
     h = rng.uniform(0.2, 1.8, m)
     x = np.column_stack([rng.normal(size=(m, 2)), rng.uniform(0, 2, m)])
     r = np.full(m, R)
-    for k, args in ((S.cell_substrate_forces, (x, u, h, r, E0, SIG, True)),
+    for k, args in ((S.cell_substrate_forces, (x, u, h, r, E0, SIG, EW, True)),
+                    (S.cell_substrate_forces, (x, u, h, r, E0, SIG, 0.0, True)),
                     (S.substrate_friction_matrices, (x, u, h, r, ETA1)),
                     (S.gel_substrate_forces, (x, r, 5e3, 50.0, True))):
         a, b = k.serial(*args), k.parallel(*args)
         for p, q in zip(a if isinstance(a, tuple) else (a,), b if isinstance(b, tuple) else (b,)):
             np.testing.assert_array_equal(p, q)
+
+
+def test_adhesion_width_defaults_agree():
+    """The wrapper's and the reference's default width are the model's."""
+    import inspect
+    assert S.ADHESION_WIDTH == EW == 0.01
+    sig = inspect.signature(cell_substrate_reference)
+    assert sig.parameters["adhesion_width"].default == EW
+    assert Parameters(adhesion_width=0.0).adhesion_width == 0.0

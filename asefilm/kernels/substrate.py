@@ -12,33 +12,55 @@ weight of the printed formulas is ``w = |n_par|^2 = 1 - n_z^2``.  The energy
 is eq. (7) and (10) as printed, over the overlapping part ``delta > 0``::
 
     E = E0 R^(1/2) int [R^(1/2) w delta^2 + 4/3 (1 - w) delta^(3/2)] ds
-        - Sigma0 int [R^(1/2) w delta^(1/2) + pi R (1 - w) H(delta)] ds
+        - Sigma0 int [R^(1/2) w delta^(1/2) + pi R (1 - w) H_e(delta)] ds
 
-(pN um with lengths in um).  As printed, the first elastic term has one more
-length than the second (``E0 R delta^2 ds`` is pN um^2, ``E0 R^(1/2)
-delta^(3/2) ds`` is pN um); it is implemented literally with lengths in um,
-so its weight against the second term depends on the unit of length.
-In the vertical limit (``w = 0``, partial contact) with tip overlap ``D``::
+(pN um with lengths in um).  ``H_e`` is the step ``H`` of eq. (10) smoothed
+over the adhesion width ``e`` (``Parameters.adhesion_width``): 0 for
+``delta <= 0``, 1 for ``delta >= e`` and the cubic smoothstep
+``t^2 (3 - 2 t)``, ``t = delta/e``, in between (C1, antiderivative
+``e (t^3 - t^4/2)``), so that force and torque are continuous.  With the
+printed step (``e = 0``) the force jumps by ``Sigma0 pi R |n_z|`` where the
+detachment point reaches a rod end or the rod first touches, and a minimum
+of a backward-Euler objective can sit at that kink; ``e > 0`` turns the jump
+into a ramp over ``e``.  Where every overlap is at least ``e`` nothing
+changes (``H_e = 1``); at an interior detachment point the force is
+unchanged for tip overlaps ``>= e``, the energy rises by
+``Sigma0 pi R |n_z| e/2`` and the moment changes by ``O(Sigma0 pi R e)``.
+
+As printed, the first elastic term has one more length than the second
+(``E0 R delta^2 ds`` is pN um^2, ``E0 R^(1/2) delta^(3/2) ds`` is pN um); it
+is implemented literally with lengths in um, so its weight against the
+second term depends on the unit of length.  In the vertical limit (``w = 0``,
+partial contact) with tip overlap ``D``::
 
     E = 8/15 E0 R^(1/2) D^(5/2) - Sigma0 pi R D,
 
-Hertz's sphere on a plane with contact area ``pi R D``.
+Hertz's sphere on a plane with contact area ``pi R D`` (smoothed, ``D >= e``:
+``- Sigma0 pi R (D - e/2)``).
 
 Because ``delta(s)`` is linear in ``s``, every integral is a closed-form
 function of the overlaps at the two ends of the contact interval
 (:func:`_bernstein`, exact to round-off, with a convergent series when the two
 overlaps are close, i.e. ``n_z -> 0``, so nothing is divided by ``n_z``).
+The smoothed step is piecewise cubic in ``delta`` and so in ``s``: its
+integrals (``int H_e ds``, ``int H_e' ds``, ``int s H_e' ds``,
+``int delta H_e' ds``) are the length of the part with ``delta >= e`` plus the
+two-point Gauss-Legendre rule on the part with ``0 < delta < e``, exact for
+cubics (:func:`_step_integrals`); the end points of those parts are clipped
+to the rod, so ``n_z -> 0`` divides nothing by ``n_z``.
 Force and torque are the exact derivatives of ``E(c, b)``:
 ``F = (dE/dc) z`` and ``M = -(dE/db) n x z``, where ``dE/db`` includes
 
 * the derivative of the weights ``w = 1 - b^2`` and ``1 - w`` (a torque that
   the printed moments (9) and (12) omit: ``M += 2 b (dE/dw) n x z``);
-* the motion of the detachment point ``s0`` (``delta(s0) = 0``) through the
-  Heaviside term.  This gives the force ``-Sigma0 pi R (1 - w)/|n_z| z
-  = -Sigma0 pi R |n_z| z`` and the moment ``-s0 n x z Sigma0 pi R |n_z|``
-  *only while ``s0`` lies inside the rod*; eq. (11) and (12) print the
-  factor ``(1 - w)`` without the ``1/|n_z|`` and apply the force term also
-  when the whole rod is in contact (then the exact derivative is zero).
+* the step term: the force density ``-Sigma0 pi R (1 - w) H_e'(delta(s))``
+  on the band ``0 < delta < e``.  For ``e = 0`` it is the motion of the
+  detachment point ``s0`` (``delta(s0) = 0``): the force
+  ``-Sigma0 pi R (1 - w)/|n_z| z = -Sigma0 pi R |n_z| z`` and the moment
+  ``-s0 n x z Sigma0 pi R |n_z|`` *only while ``s0`` lies inside the rod*;
+  eq. (11) and (12) print the factor ``(1 - w)`` without the ``1/|n_z|`` and
+  apply the force term also when the whole rod is in contact (then the exact
+  derivative is zero).
 
 The elastic force (8) and the first terms of (11), (12) agree with the exact
 derivatives (up to the reversed integration limits printed in (8)-(9)).
@@ -46,7 +68,8 @@ derivatives (up to the reversed integration limits printed in (8)-(9)).
 Friction
 --------
 Eq. (15)-(16), ``f(s) = -eta1 a(s)/R P u(s)`` with ``P = I - z z``,
-``u(s) = u + omega x (s n)`` and ``a(s)`` the integrand of eq. (10), is linear
+``u(s) = u + omega x (s n)`` and ``a(s)`` the integrand of eq. (10) with the
+printed step ``H`` (the friction is not an energy term), is linear
 in ``(u, omega)``: ``(F, M) = -Z (u, omega)`` with the symmetric positive
 semi-definite 6x6 matrix ``Z = eta1/R int a(s) B(s)^T P B(s) ds``,
 ``B(s) = [I, -s [n]x]``, built from ``m_k = int s^k a(s) ds``, k = 0, 1, 2.
@@ -168,8 +191,69 @@ def _moments(p, sa, ell, da, db):
 
 
 @njit(**JIT)
-def substrate_one(z, nz, h, R, E0, Sigma0):
-    """Closed-form contact integrals of one rod.
+def _smooth_step(d, e):
+    """``H_e(d)`` and ``H_e'(d)`` (1/um) of the cubic smoothstep, ``0 < d < e``."""
+    t = d / e
+    return t * t * (3.0 - 2.0 * t), 6.0 * t * (1.0 - t) / e
+
+
+@njit(**JIT)
+def _step_integrals(c, b, h, e):
+    """Integrals over the rod ``-h <= s <= h`` of the smoothed step, ``e > 0``.
+
+    Returns ``(int H_e ds, int H_e' ds, int s H_e' ds, int delta H_e' ds)`` of
+    ``delta = c - b s`` (um, 1, um, um).  ``H_e = 1`` on the part with
+    ``delta >= e`` (its length); on the band ``0 < delta < e`` the integrands
+    are cubics in ``s``, integrated exactly by the two-point Gauss-Legendre
+    rule.  The parts end where ``delta = 0`` or ``e``, clipped to the rod.
+    """
+    if b == 0.0:
+        if c >= e:
+            return 2.0 * h, 0.0, 0.0, 0.0
+        if c <= 0.0:
+            return 0.0, 0.0, 0.0, 0.0
+        flat = 0.0
+        s1 = -h
+        s2 = h
+    else:
+        se = min(max((c - e) / b, -h), h)    # delta = e
+        s0 = min(max(c / b, -h), h)          # delta = 0
+        if b > 0.0:                          # delta >= e below se
+            flat = se + h
+            s1 = se
+            s2 = s0
+        else:
+            flat = h - se
+            s1 = s0
+            s2 = se
+    i0 = flat
+    i1 = 0.0
+    i2 = 0.0
+    i3 = 0.0
+    half = 0.5 * (s2 - s1)
+    if half > 0.0:
+        mid = 0.5 * (s1 + s2)
+        off = half / math.sqrt(3.0)
+        for k in range(2):
+            s = mid - off if k == 0 else mid + off
+            d = c - b * s
+            if d <= 0.0:
+                continue
+            if d >= e:
+                i0 += half
+                continue
+            H, dH = _smooth_step(d, e)
+            i0 += half * H
+            i1 += half * dH
+            i2 += half * s * dH
+            i3 += half * d * dH
+    return i0, i1, i2, i3
+
+
+@njit(**JIT)
+def substrate_one(z, nz, h, R, E0, Sigma0, width):
+    """Closed-form contact integrals of one rod; ``width`` (um) is the
+    adhesion width ``e`` of the smoothed step (0: the printed step).
 
     Returns ``(touch, E, dEdc, dEdb, sf, df, m0, m1, m2)``: whether it
     touches, the energy (pN um), ``dE/dc = F_z`` (pN), the total
@@ -198,22 +282,32 @@ def substrate_one(z, nz, h, R, E0, Sigma0):
     H0 = ell
     H1 = 0.5 * (sb * sb - sa * sa)
     H2 = (sb * sb * sb - sa * sa * sa) / 3.0
-    # boundary terms of the Heaviside part, (1 - w) d ell/dc and (1 - w) d ell/db
-    if kind == 1:
-        bc = 0.0
-        bb = 0.0
+    # the step term: g0 = int H ds, its derivatives times (1 - w), vc = (1 - w)
+    # d g0/dc and vb = (1 - w) d g0/db, and gd = int delta H' ds
+    if width > 0.0:
+        g0, i1, i2, gd = _step_integrals(c, b, h, width)
+        vc = v * i1
+        vb = -v * i2
     else:
-        s0 = sb if kind == 2 else sa
-        bc = abs(b)          # (1 - w)/|b|
-        bb = -s0 * abs(b)    # -(1 - w) s0/|b|
-    E = A * (sR * w * J2 + 4.0 / 3.0 * v * J32) - Sigma0 * (sR * w * J12 + piR * v * H0)
-    dEdc = A * (2.0 * sR * w * J1 + 2.0 * v * J12) - Sigma0 * (0.5 * sR * w * Jm + piR * bc)
+        # printed step: the motion of the detachment point, without dividing by b
+        g0 = H0
+        gd = 0.0
+        if kind == 1:
+            vc = 0.0
+            vb = 0.0
+        else:
+            s0 = sb if kind == 2 else sa
+            vc = abs(b)          # (1 - w)/|b|
+            vb = -s0 * abs(b)    # -(1 - w) s0/|b|
+    E = A * (sR * w * J2 + 4.0 / 3.0 * v * J32) - Sigma0 * (sR * w * J12 + piR * v * g0)
+    dEdc = A * (2.0 * sR * w * J1 + 2.0 * v * J12) - Sigma0 * (0.5 * sR * w * Jm + piR * vc)
     dEdb_w = -A * (2.0 * sR * w * K1 + 2.0 * v * K12) + Sigma0 * 0.5 * sR * w * Km \
-        - Sigma0 * piR * bb
-    dEdw = A * (sR * J2 - 4.0 / 3.0 * J32) - Sigma0 * (sR * J12 - piR * H0)
+        - Sigma0 * piR * vb
+    dEdw = A * (sR * J2 - 4.0 / 3.0 * J32) - Sigma0 * (sR * J12 - piR * g0)
     dEdb = dEdb_w - 2.0 * b * dEdw
     sf = -dEdb_w
-    df = A * (2.0 * sR * w * J2 + 2.0 * v * J32) - 0.5 * Sigma0 * sR * w * J12
+    df = A * (2.0 * sR * w * J2 + 2.0 * v * J32) - 0.5 * Sigma0 * sR * w * J12 \
+        - Sigma0 * piR * v * gd
     m0 = sR * w * J12 + piR * v * H0
     m1 = sR * w * K12 + piR * v * H1
     m2 = sR * w * M12 + piR * v * H2
@@ -221,7 +315,7 @@ def substrate_one(z, nz, h, R, E0, Sigma0):
 
 
 @dual
-def cell_substrate_forces(x, u, h, r, E0, Sigma0, want_virial):
+def cell_substrate_forces(x, u, h, r, E0, Sigma0, width, want_virial):
     """Cell-substrate energies, forces, torques and virials, eq. (7)-(12).
 
     Parameters
@@ -234,6 +328,9 @@ def cell_substrate_forces(x, u, h, r, E0, Sigma0, want_virial):
         Contact stiffness of eq. (7).
     Sigma0 : float, pN/um
         Adhesion energy density of eq. (10).
+    width : float, um
+        Adhesion width ``e >= 0`` of the smoothed step ``H_e`` (module
+        docstring); 0 is the printed step.
     want_virial : bool
         Compute the (N, 3, 3) virial (module docstring).
 
@@ -252,7 +349,7 @@ def cell_substrate_forces(x, u, h, r, E0, Sigma0, want_virial):
     touch = np.zeros(n, np.bool_)
     for i in prange(n):
         t, e, fz, dEdb, sf, df, m0, m1, m2 = substrate_one(
-            x[i, 2], u[i, 2], h[i], r[i], E0, Sigma0)
+            x[i, 2], u[i, 2], h[i], r[i], E0, Sigma0, width)
         if not t:
             continue
         touch[i] = True
@@ -312,7 +409,7 @@ def substrate_friction_matrices(x, u, h, r, eta1):
     Z = np.zeros((n, 6, 6))
     for i in prange(n):
         t, e, fz, dEdb, sf, df, m0, m1, m2 = substrate_one(
-            x[i, 2], u[i, 2], h[i], r[i], 0.0, 0.0)
+            x[i, 2], u[i, 2], h[i], r[i], 0.0, 0.0, 0.0)
         if t:
             _fill_friction(Z, i, eta1 / r[i], m0, m1, m2, u[i, 0], u[i, 1], u[i, 2])
     return Z
@@ -330,7 +427,7 @@ def substrate_friction_virial(x, u, h, r, eta1, vel, omega):
     W = np.zeros((n, 3, 3))
     for i in prange(n):
         t, e, fz, dEdb, sf, df, m0, m1, m2 = substrate_one(
-            x[i, 2], u[i, 2], h[i], r[i], 0.0, 0.0)
+            x[i, 2], u[i, 2], h[i], r[i], 0.0, 0.0, 0.0)
         if not t:
             continue
         sc = eta1 / r[i]
@@ -424,8 +521,16 @@ def _rods(positions, directors, lengths, radii):
     return x, u, 0.5 * L, r
 
 
-def cell_substrate(positions, directors, lengths, radii, *, E0, Sigma0, want_virial=True):
+#: default adhesion width (um), that of :class:`asefilm.parameters.Parameters`
+ADHESION_WIDTH = 0.01
+
+
+def cell_substrate(positions, directors, lengths, radii, *, E0, Sigma0,
+                   adhesion_width=ADHESION_WIDTH, want_virial=True):
     """Validated wrapper of :func:`cell_substrate_forces` (lengths ``L``, not ``L/2``).
+
+    ``adhesion_width`` (um) is the width ``e`` of the smoothed step of
+    eq. (10) (module docstring); 0 is the printed step.
 
     Examples
     --------
@@ -438,7 +543,8 @@ def cell_substrate(positions, directors, lengths, radii, *, E0, Sigma0, want_vir
     x, u, h, r = _rods(positions, directors, lengths, radii)
     E0 = _positive("E0", E0, "Pa")
     Sigma0 = _positive("Sigma0", Sigma0, "pN/um", allow_zero=True)
-    return cell_substrate_forces(len(x), x, u, h, r, E0, Sigma0, bool(want_virial))
+    width = _positive("adhesion_width", adhesion_width, "um", allow_zero=True)
+    return cell_substrate_forces(len(x), x, u, h, r, E0, Sigma0, width, bool(want_virial))
 
 
 def friction_matrices(positions, directors, lengths, radii, *, eta1):
