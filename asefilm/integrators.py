@@ -453,6 +453,16 @@ class ImplicitDynamics(_Scheme):
     preconditioner, predictor : bool
         The scaling and the starting point above (True: faster; False:
         the unpreconditioned solve from rest).
+    explicit_below : float, s
+        A step halved below this is taken instead by the adaptive explicit
+        scheme (:class:`~asefilm.dynamics.OverdampedDynamics`, one
+        evaluation per step at its stability limit), and so are the next
+        ones until every point is slow enough that a step of
+        ``2 explicit_below`` moves it less than ``max_displacement/2``;
+        then the implicit steps resume from ``2 explicit_below``, doubling.
+        A fast rearrangement (a daughter snapping round in a stiff gel)
+        is followed at the explicit limit instead of by implicit solves of
+        hundreds of evaluations each.  Default ``timestep/64``; 0: never.
     seed, growth, growth_speedup, gel_speedup, noise, trajectory
         As for :class:`~asefilm.dynamics.OverdampedDynamics`.
 
@@ -462,6 +472,8 @@ class ImplicitDynamics(_Scheme):
         L-BFGS iterations and energy-force evaluations so far.
     nnonsmooth : int
         Solves accepted at a minimum with a force jump (above).
+    nexplicit : int
+        Steps taken by the explicit scheme (``explicit_below``).
     last_residual : float, pN
         Largest residual of the last solve.
 
@@ -480,7 +492,7 @@ class ImplicitDynamics(_Scheme):
     def __init__(self, atoms, timestep, *, ftol=1e-5, maxiter=500, seed=0, growth=True,
                  growth_speedup=1.0, gel_speedup="auto", noise=True, min_timestep=None,
                  max_displacement=None, preconditioner=True, predictor=True,
-                 trajectory=None):
+                 explicit_below=None, trajectory=None):
         ftol = float(ftol)
         if not (math.isfinite(ftol) and ftol > 0):
             raise ValueError(f"ftol must be a positive finite force in pN, got {ftol!r}")
@@ -504,10 +516,18 @@ class ImplicitDynamics(_Scheme):
         self.nevaluations = 0
         self.nnonsmooth = 0
         self.last_residual = 0.0
+        eb = self.dt / 64.0 if explicit_below is None else float(explicit_below)
+        if not (math.isfinite(eb) and 0.0 <= eb < self.dt):
+            raise ValueError(f"explicit_below must be a step in [0, timestep = {self.dt:g}) s, "
+                             f"got {explicit_below!r}")
+        self.explicit_below = eb
+        self.nexplicit = 0
+        self._explicit = False
 
     def todict(self):
         d = super().todict()
         d.update(type="implicit-dynamics", ftol=self.ftol, maxiter=self.maxiter,
+                 explicit_below=self.explicit_below,
                  preconditioner=bool(self.preconditioner), predictor=self.predictor)
         return d
 
@@ -670,7 +690,32 @@ class ImplicitDynamics(_Scheme):
         if gstate is not None:
             self.growth.set_state(gstate)
 
+    def _explicit_step(self):
+        """One step of the adaptive explicit scheme; back to implicit steps
+        once a step of ``2 explicit_below`` would move no point more than
+        ``max_displacement/2``."""
+        md = self.max_displacement
+        self.adaptive = True
+        self.max_displacement = 0.5 * self.params.shell  # the explicit default
+        try:
+            OverdampedDynamics.step(self)
+        finally:
+            self.adaptive = False
+            self.max_displacement = md
+        self.nevaluations += 1
+        self.nexplicit += 1
+        atoms = self.atoms
+        v = atoms.get_velocities()
+        w = atoms.arrays["angular_velocity"]
+        speed = step_displacements(len(v), v, w, atoms.arrays["length"], 1.0)
+        trial = 2.0 * self.explicit_below
+        if not len(speed) or speed.max() * trial <= 0.5 * md:
+            self._explicit = False
+            self._dt_next = trial
+
     def step(self):
+        if self._explicit:
+            return self._explicit_step()
         atoms = self.atoms
         calc = atoms.calc
         # after a halved step, grow back by a factor 2 per step
@@ -701,6 +746,10 @@ class ImplicitDynamics(_Scheme):
                 dmax = self._largest_move(qt, qr, sysd)
                 if ok and dmax <= self.max_displacement:
                     break
+            if 0.5 * dt < self.explicit_below:  # a fast rearrangement: explicit steps
+                self._restore(saved)
+                self._explicit = True
+                return self._explicit_step()
             if 0.5 * dt < self.min_timestep:
                 self._restore(saved)
                 why = (f"the largest residual is {res:.3g} pN > ftol = {self.ftol:.3g} pN "

@@ -20,9 +20,7 @@ def parser(description, cells=60, gel_extent=16.0, speedup=1e3):
     ap.add_argument("--scheme", choices=("auto", "implicit", "adaptive"), default="auto",
                     help="implicit: backward Euler (ImplicitDynamics), the fast choice in a "
                          "gel; adaptive: the explicit default of OverdampedDynamics; auto: "
-                         "implicit without substrate, adaptive with it (the substrate "
-                         "forces jump where a tilted cell lifts off, which stalls the "
-                         "implicit solve)")
+                         "implicit (gel scenes)")
     ap.add_argument("--timestep", type=float, default=30.0,
                     help="step (implicit) or largest step (adaptive), s")
     ap.add_argument("--ftol", type=float, default=1e-2,
@@ -45,7 +43,7 @@ def grow(atoms, name, args, callbacks=()):
     path = os.path.join(args.outdir, name + ".h5")
     scheme = args.scheme
     if scheme == "auto":
-        scheme = "adaptive" if "cell_substrate" in atoms.calc.terms else "implicit"
+        scheme = "implicit"
     if scheme == "implicit":
         dyn = ImplicitDynamics(atoms, args.timestep, seed=args.seed, ftol=args.ftol,
                                growth_speedup=args.growth_speedup)

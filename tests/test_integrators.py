@@ -185,8 +185,10 @@ def relax(name):
     elif name == "heun":
         dyn = HeunDynamics(atoms, 0.1, atol=1e-6, rtol=0.0, growth=False, noise=False)
     else:
+        # backward Euler alone (no explicit steps for fast rearrangements:
+        # those are the explicit scheme's, not a minimisation)
         dyn = ImplicitDynamics(atoms, 0.2, growth=False, noise=False, ftol=1e-7,
-                               max_displacement=10.0)
+                               max_displacement=10.0, explicit_below=0.0)
     E = []
     dyn.attach(lambda: E.append(atoms.calc.get_potential_energy(atoms)), interval=1)
     dyn.run_until(time=T)

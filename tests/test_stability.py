@@ -330,13 +330,42 @@ def test_implicit_step_converges_out_of_the_hard_core():
     until it moves no point farther than the shell, then converges."""
     atoms = hard_core_packing()
     E0 = atoms.get_potential_energy()
-    dyn = ImplicitDynamics(atoms, 30.0, growth=False, noise=False, growth_speedup=1000)
+    dyn = ImplicitDynamics(atoms, 30.0, growth=False, noise=False, growth_speedup=1000,
+                           explicit_below=0.0)
     dyn.run(1)
     assert dyn.last_residual <= dyn.ftol
     assert dyn.last_dt < 30.0  # halved
+    assert dyn.nexplicit == 0
     assert atoms.get_potential_energy() < 0.5 * E0
     assert min_cell_gap(atoms) > CORE_GAP
     assert_sound(atoms)
+
+
+def test_implicit_hands_a_fast_rearrangement_to_explicit_steps_and_resumes():
+    """Halved below explicit_below, the step is taken by the explicit scheme
+    (a gradient flow: the energy falls at every step), and the implicit steps
+    resume from 2 explicit_below once every point is slow."""
+    atoms = hard_core_packing()
+    dyn = ImplicitDynamics(atoms, 30.0, growth=False, noise=False, growth_speedup=1000)
+    assert dyn.explicit_below == 30.0 / 64
+    energies = [atoms.get_potential_energy()]
+    resumed = None
+    for k in range(400):
+        dyn.run(1)
+        energies.append(atoms.get_potential_energy())
+        if dyn.nexplicit and not dyn._explicit:
+            resumed = k
+            break
+    assert dyn.nexplicit > 0
+    assert resumed is not None, "never went back to implicit steps"
+    assert np.all(np.diff(energies) <= 1e-9 * energies[0])
+    dyn.run(1)  # the first implicit step after the explicit ones
+    assert dyn.last_dt == pytest.approx(2 * dyn.explicit_below)
+    assert dyn.last_residual <= dyn.ftol
+    assert min_cell_gap(atoms) > CORE_GAP
+    assert_sound(atoms)
+    with pytest.raises(ValueError, match="explicit_below"):
+        ImplicitDynamics(atoms, 30.0, explicit_below=30.0)
 
 
 def _packing_state():
