@@ -460,9 +460,12 @@ class ImplicitDynamics(_Scheme):
         ones until every point is slow enough that a step of
         ``2 explicit_below`` moves it less than ``max_displacement/2``;
         then the implicit steps resume from ``2 explicit_below``, doubling.
-        A fast rearrangement (a daughter snapping round in a stiff gel)
-        is followed at the explicit limit instead of by implicit solves of
-        hundreds of evaluations each.  Default ``timestep/64``; 0: never.
+        Meant for a fast rearrangement (a daughter snapping round in a
+        stiff gel), followed at the explicit limit instead of by implicit
+        solves of hundreds of evaluations each.  Default 0 (never): on a
+        16 um G-I box (10 kPa, dt = 30 s, to 8 cells) ``timestep/64`` made
+        the run 3.2x slower (5,783 against 438 steps), as the explicit
+        steps at the hard core's limit outnumber the solves they replace.
     seed, growth, growth_speedup, gel_speedup, noise, trajectory
         As for :class:`~asefilm.dynamics.OverdampedDynamics`.
 
@@ -516,7 +519,7 @@ class ImplicitDynamics(_Scheme):
         self.nevaluations = 0
         self.nnonsmooth = 0
         self.last_residual = 0.0
-        eb = self.dt / 64.0 if explicit_below is None else float(explicit_below)
+        eb = 0.0 if explicit_below is None else float(explicit_below)
         if not (math.isfinite(eb) and 0.0 <= eb < self.dt):
             raise ValueError(f"explicit_below must be a step in [0, timestep = {self.dt:g}) s, "
                              f"got {explicit_below!r}")

@@ -346,8 +346,9 @@ def test_implicit_hands_a_fast_rearrangement_to_explicit_steps_and_resumes():
     (a gradient flow: the energy falls at every step), and the implicit steps
     resume from 2 explicit_below once every point is slow."""
     atoms = hard_core_packing()
-    dyn = ImplicitDynamics(atoms, 30.0, growth=False, noise=False, growth_speedup=1000)
-    assert dyn.explicit_below == 30.0 / 64
+    assert ImplicitDynamics(atoms, 30.0).explicit_below == 0.0  # off by default
+    dyn = ImplicitDynamics(atoms, 30.0, growth=False, noise=False, growth_speedup=1000,
+                           explicit_below=30.0 / 64)
     energies = [atoms.get_potential_energy()]
     resumed = None
     for k in range(400):
