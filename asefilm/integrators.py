@@ -464,7 +464,7 @@ class ImplicitDynamics(_Scheme):
         stiff gel), followed at the explicit limit instead of by implicit
         solves of hundreds of evaluations each.  Default 0 (never): on a
         16 um G-I box (10 kPa, dt = 30 s, to 8 cells) ``timestep/64`` made
-        the run 3.2x slower (5,783 against 438 steps), as the explicit
+        the run 2x slower (337 s, 5,783 steps against 171 s, 468), as the explicit
         steps at the hard core's limit outnumber the solves they replace.
     seed, growth, growth_speedup, gel_speedup, noise, trajectory
         As for :class:`~asefilm.dynamics.OverdampedDynamics`.
