@@ -664,6 +664,13 @@ def biaxial_compression(network: GelNetwork, strain=0.2, *, positions=None,
 # the frozen far field
 
 
+def _lame_c(nu):
+    """``c = (1 + nu)/(2 (1 - 2 nu)) = 3K/(4G)`` of the thick-shell solution."""
+    if not (-1 < nu < 0.5):
+        raise ValueError(f"nu (Poisson's ratio) must be in (-1, 0.5), got {nu!r}")
+    return (1 + nu) / (2 * (1 - 2 * nu))
+
+
 def confinement_error(a, b, nu=POISSON_RATIO, boundary="fixed"):
     """Relative error of the confinement stiffness of a gel held at radius ``b``.
 
@@ -691,9 +698,7 @@ def confinement_error(a, b, nu=POISSON_RATIO, boundary="fixed"):
     b = float(b)
     if not (0 <= a < b and math.isfinite(b)):
         raise ValueError(f"need 0 <= a < b (um), got a = {a!r}, b = {b!r}")
-    if not (-1 < nu < 0.5):
-        raise ValueError(f"nu (Poisson's ratio) must be in (-1, 0.5), got {nu!r}")
-    c = (1 + nu) / (2 * (1 - 2 * nu))
+    c = _lame_c(nu)
     x = (a / b) ** 3
     if boundary == "fixed":
         return (1 + c * x) / (1 - x) - 1.0
@@ -711,7 +716,7 @@ def frozen_radius(a, tolerance, nu=POISSON_RATIO):
     tol = float(tolerance)
     if not (math.isfinite(tol) and tol > 0):
         raise ValueError(f"tolerance must be a positive fraction, got {tolerance!r}")
-    c = (1 + nu) / (2 * (1 - 2 * nu))
+    c = _lame_c(nu)
     return float(a) * (tol / (1 + c + tol)) ** (-1.0 / 3.0)
 
 
@@ -736,8 +741,10 @@ class ActiveRegion:
 
     Every integrator of asefilm calls the calculator's ``active_region``
     after each step (scenes set it, ``far_field=``); it can also be appended
-    to ``dyn.callbacks`` by hand.  The update depends only on the current
-    cells and anchored mask (no state), so a retried step is unaffected.
+    to ``dyn.callbacks`` by hand.  The first update anchors everything
+    outside ``b``; later ones only release, and only when ``b`` exceeds the
+    largest radius reached so far (:attr:`radius`).  Integrators call it
+    after accepted steps only, so a retried step is unaffected.
 
     Parameters
     ----------
@@ -812,14 +819,14 @@ class ActiveRegion:
 
     def update(self, atoms) -> bool:
         """Release the gel within the required radius; True if anything changed."""
-        b = self.required_radius(atoms)
         anch = atoms.arrays["anchored"]
-        if b <= self.radius and self.radius > 0:
-            return False
-        self.radius = max(b, self.radius)
         G = self.n_gel
         if len(anch) < G:
             raise ValueError(f"atoms holds fewer agents ({len(anch)}) than the gel network ({G})")
+        b = self.required_radius(atoms)  # >= 1 um, so the first call always passes
+        if b <= self.radius:
+            return False
+        self.radius = b
         release = self._order[:int(np.searchsorted(self._dsorted, b, side="right"))]
         keep = self.base[release]
         if self.nupdates == 0:  # first call: freeze everything outside b

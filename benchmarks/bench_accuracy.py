@@ -93,18 +93,19 @@ HERE = pathlib.Path(__file__).resolve().parent
 # settings
 #: scheme -> (allowed keys, defaults).  Units: timestep s, atol um, ftol pN.
 SCHEMES = {
-    "adaptive": (("timestep", "safety", "growth_speedup", "far_field"),
-                 dict(timestep=30.0, safety=1.0, growth_speedup=1e3, far_field=0.0)),
-    "euler": (("timestep", "growth_speedup", "far_field"),
-              dict(timestep=0.5, growth_speedup=1e3, far_field=0.0)),
-    "heun": (("timestep", "atol", "rtol", "growth_speedup", "far_field"),
-             dict(timestep=30.0, atol=1e-4, rtol=1e-2, growth_speedup=1e3, far_field=0.0)),
-    "implicit": (("timestep", "ftol", "maxiter", "growth_speedup", "far_field"),
-                 dict(timestep=15.0, ftol=1e-5, maxiter=500, growth_speedup=1.0,
-                      far_field=0.0)),
+    "adaptive": (("timestep", "safety", "growth_speedup"),
+                 dict(timestep=30.0, safety=1.0, growth_speedup=1e3)),
+    "euler": (("timestep", "growth_speedup"),
+              dict(timestep=0.5, growth_speedup=1e3)),
+    "heun": (("timestep", "atol", "rtol", "growth_speedup"),
+             dict(timestep=30.0, atol=1e-4, rtol=1e-2, growth_speedup=1e3)),
+    "implicit": (("timestep", "ftol", "maxiter", "growth_speedup"),
+                 dict(timestep=15.0, ftol=1e-5, maxiter=500, growth_speedup=1.0)),
 }
-#: ``far_field`` (every scheme, gel scenes): the confinement-error bound of the
-#: frozen far field (:class:`asefilm.gel.ActiveRegion`); 0: all the gel moves
+#: keys of every scheme, with defaults: ``far_field`` (gel scenes) is the
+#: confinement-error bound of the frozen far field
+#: (:class:`asefilm.gel.ActiveRegion`); 0: all the gel moves
+COMMON = dict(far_field=0.0)
 
 #: the preset list, per scheme (edit here); each entry overrides the defaults
 PRESETS = {
@@ -139,10 +140,11 @@ def make_setting(scheme, **kw):
     if scheme not in SCHEMES:
         raise ValueError(f"scheme must be one of {sorted(SCHEMES)}, got {scheme!r}")
     keys, defaults = SCHEMES[scheme]
+    keys = keys + tuple(COMMON)
     bad = sorted(set(kw) - set(keys))
     if bad:
         raise ValueError(f"unknown key(s) {bad} for scheme {scheme!r}; allowed: {list(keys)}")
-    s = dict(defaults)
+    s = dict(defaults, **COMMON)
     s.update({k: (int(v) if k == "maxiter" else float(v)) for k, v in kw.items()})
     s["scheme"] = scheme
     return s

@@ -12,7 +12,8 @@ The gel region: ``--gel-extent`` (um, cube side).  Its error on the
 confinement (:func:`asefilm.gel.confinement_error`, about ``2 (a/b)^3`` for
 a biofilm of radius ``a`` in a box of half-side ``b``) is in the table, with
 the final gyration radius.  ``--far-field`` (default 0.05) holds the gel
-beyond the radius of that error bound fixed (:class:`asefilm.gel.ActiveRegion`).  A progress line is printed every
+beyond the radius of that error bound fixed (:class:`asefilm.gel.ActiveRegion`).
+A progress line is printed every
 ``--report`` cells; the run stops at ``--cells`` or after ``--max-wall``
 seconds (then the row says so).  Writes benchmarks/results/scale.json (or
 scale-smoke.json).
