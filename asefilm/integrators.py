@@ -37,6 +37,7 @@ from .agents import CELL, GEL
 from .dynamics import OverdampedDynamics, SimulationUnstable
 from .kernels.integrate import advance, step_displacements
 from .kernels.integrate import dot as _dot
+from .kernels.integrate import two_loop as _two_loop
 
 __all__ = ["EulerDynamics", "HeunDynamics", "ImplicitDynamics", "ImplicitSolveError"]
 
@@ -77,7 +78,11 @@ def _left_jacobian_T(theta, m):
     return m - b[:, None] * txm + c[:, None] * np.cross(theta, txm)
 
 
-def _lbfgs(fun, y, gtol, maxiter, m=10, fnoise=0.0, maxfar=3, start=None):
+#: L-BFGS pairs kept by the implicit solve (measured: see ImplicitDynamics)
+LBFGS_MEMORY = 40
+
+
+def _lbfgs(fun, y, gtol, maxiter, m=LBFGS_MEMORY, fnoise=0.0, maxfar=3, start=None):
     """Minimise ``fun`` from ``y`` by L-BFGS with a backtracking Armijo line search.
 
     ``fun(y) -> (f, g, res)``; stops as soon as ``res <= gtol`` (the caller's
@@ -93,26 +98,21 @@ def _lbfgs(fun, y, gtol, maxiter, m=10, fnoise=0.0, maxfar=3, start=None):
     the minimum lies outside it and :class:`_TooFar` is raised.
     """
     f, g, res = fun(y) if start is None else start  # start: fun(y), if already known
-    S, Y, rho = [], [], []
+    n = len(y)
+    S = np.empty((m, n))
+    Y = np.empty((m, n))
+    rho = np.empty(m)
+    alphas = np.empty(m)
+    d = np.empty(n)
+    head, count = m - 1, 0
     nit = 0
     nfar = 0
     stalled = False
     while res > gtol and nit < maxiter:
-        # two-loop recursion
-        d = -g
-        alphas = []
-        for s_, y_, r_ in zip(reversed(S), reversed(Y), reversed(rho)):
-            a = r_ * _dot(s_, d)
-            alphas.append(a)
-            d = d - a * y_
-        if S:
-            d = d * (_dot(S[-1], Y[-1]) / _dot(Y[-1], Y[-1]))
-        for (s_, y_, r_), a in zip(zip(S, Y, rho), reversed(alphas)):
-            b = r_ * _dot(y_, d)
-            d = d + (a - b) * s_
+        _two_loop(S, Y, rho, head, count, g, d, alphas)
         slope = _dot(g, d)
         if not slope < 0:  # not a descent direction: restart from the gradient
-            S, Y, rho = [], [], []
+            count = 0
             d = -g
             slope = _dot(g, d)
         t = 1.0
@@ -132,8 +132,8 @@ def _lbfgs(fun, y, gtol, maxiter, m=10, fnoise=0.0, maxfar=3, start=None):
                 break
             t *= 0.5
         else:
-            if S:  # retry once along the steepest descent
-                S, Y, rho = [], [], []
+            if count:  # retry once along the steepest descent
+                count = 0
                 continue
             stalled = True  # no decrease along -g within round-off
             break
@@ -141,13 +141,11 @@ def _lbfgs(fun, y, gtol, maxiter, m=10, fnoise=0.0, maxfar=3, start=None):
         yk = g1 - g
         sy = _dot(sk, yk)
         if sy > 1e-300:
-            S.append(sk)
-            Y.append(yk)
-            rho.append(1.0 / sy)
-            if len(S) > m:
-                S.pop(0)
-                Y.pop(0)
-                rho.pop(0)
+            head = (head + 1) % m
+            S[head] = sk
+            Y[head] = yk
+            rho[head] = 1.0 / sy
+            count = min(count + 1, m)
         y, f, g, res = y1, f1, g1, res1
         nit += 1
     return y, res, nit, stalled
@@ -398,7 +396,7 @@ class ImplicitDynamics(_Scheme):
     gradient of ``E`` with respect to ``theta`` is ``-J_l(theta)^T M``
     (``J_l`` the left Jacobian of SO(3), ``M`` the calculator's torque at the
     rotated state); the spin component along ``u_n`` carries the drag only.
-    ``Phi`` is minimised by L-BFGS (:func:`_lbfgs`: ten pairs, backtracking
+    ``Phi`` is minimised by L-BFGS (:func:`_lbfgs`: ``memory`` pairs, backtracking
     Armijo line search, every iterate lowers ``Phi``) in variables scaled by
     ``sqrt(diag(Z)/dt + K)`` (``preconditioner=True``; ``K`` the
     calculator's contact stiffness of each agent, times ``L^2/12`` for
@@ -439,6 +437,14 @@ class ImplicitDynamics(_Scheme):
         Convergence threshold on the residual force (above).
     maxiter : int
         L-BFGS iterations per solve.
+    memory : int
+        L-BFGS pairs kept (default :data:`LBFGS_MEMORY` = 40).  The solve is
+        stiff in a few collective modes of the cells in contact, which ten
+        pairs do not capture: on a 16 um G-I box (10 kPa, dt = 30 s, ftol
+        1e-2 pN, far field 0.05, to 8 cells) 10 / 40 / 100 / 200 pairs took
+        26,567 / 16,168 / 15,273 / 15,038 evaluations; 40 was the fastest in
+        wall time (the two-loop recursion costs ``4 memory`` passes over the
+        unknowns per iteration).  Memory: ``16 memory`` bytes per unknown.
     min_timestep : float, s
         Default ``1e-6 timestep``.
     max_displacement : float, um
@@ -495,8 +501,12 @@ class ImplicitDynamics(_Scheme):
     def __init__(self, atoms, timestep, *, ftol=1e-5, maxiter=500, seed=0, growth=True,
                  growth_speedup=1.0, gel_speedup="auto", noise=True, min_timestep=None,
                  max_displacement=None, preconditioner=True, predictor=True,
-                 explicit_below=None, trajectory=None):
+                 explicit_below=None, memory=LBFGS_MEMORY, trajectory=None):
         ftol = float(ftol)
+        if isinstance(memory, bool) or not isinstance(memory, (int, np.integer)) or memory < 1:
+            raise ValueError(f"memory must be an integer number of L-BFGS pairs >= 1, got "
+                             f"{memory!r}")
+        self.memory = int(memory)
         if not (math.isfinite(ftol) and ftol > 0):
             raise ValueError(f"ftol must be a positive finite force in pN, got {ftol!r}")
         maxiter = int(maxiter)
@@ -530,6 +540,7 @@ class ImplicitDynamics(_Scheme):
     def todict(self):
         d = super().todict()
         d.update(type="implicit-dynamics", ftol=self.ftol, maxiter=self.maxiter,
+                 memory=self.memory,
                  explicit_below=self.explicit_below,
                  preconditioner=bool(self.preconditioner), predictor=self.predictor)
         return d
@@ -668,8 +679,8 @@ class ImplicitDynamics(_Scheme):
                 out = fun(y1)
                 if out[0] < 0.0:  # Phi(0) = 0; inf when too far
                     y0, start = y1, out
-        y, res, nit, stalled = _lbfgs(fun, y0, self.ftol, self.maxiter, fnoise=fnoise,
-                                      start=start)
+        y, res, nit, stalled = _lbfgs(fun, y0, self.ftol, self.maxiter, m=self.memory,
+                                      fnoise=fnoise, start=start)
         self.niterations += nit
         if stalled and res > self.ftol:
             self.nnonsmooth += 1

@@ -304,8 +304,48 @@ def test_errors():
         ImplicitDynamics(atoms, 1.0, ftol=0)
     with pytest.raises(ValueError, match=r"^maxiter must be an integer >= 1, got 0$"):
         ImplicitDynamics(atoms, 1.0, maxiter=0)
+    for bad in (0, 2.5, True):
+        with pytest.raises(ValueError, match=r"^memory must be an integer number of L-BFGS "
+                                             rf"pairs >= 1, got {bad!r}$"):
+            ImplicitDynamics(atoms, 1.0, memory=bad)
     with pytest.raises(TypeError):
         EulerDynamics(atoms, 1.0, adaptive=True)  # fixed step by definition
+
+
+def test_two_loop_recursion_matches_the_dense_bfgs_inverse():
+    """The ring-buffer two-loop kernel equals the BFGS inverse-Hessian update
+    applied pair by pair, oldest first, from ``gamma I`` (Nocedal & Wright
+    eq. 7.19), for a ring that has wrapped round."""
+    from asefilm.kernels.integrate import two_loop
+    rng = np.random.default_rng(3)
+    n, m, npairs = 7, 4, 6
+    A = rng.normal(size=(n, n))
+    A = A @ A.T + n * np.eye(n)
+    S = np.zeros((m, n))
+    Y = np.zeros((m, n))
+    rho = np.zeros(m)
+    head, count = m - 1, 0
+    pairs = []
+    for _ in range(npairs):
+        s = rng.normal(size=n)
+        y = A @ s
+        head = (head + 1) % m
+        S[head], Y[head], rho[head] = s, y, 1.0 / (s @ y)
+        count = min(count + 1, m)
+        pairs.append((s, y))
+    g = rng.normal(size=n)
+    d = np.empty(n)
+    two_loop(S, Y, rho, head, count, g, d, np.empty(m))
+    kept = pairs[-m:]
+    s_new, y_new = kept[-1]
+    H = (s_new @ y_new) / (y_new @ y_new) * np.eye(n)
+    for s, y in kept:
+        r = 1.0 / (s @ y)
+        V = np.eye(n) - r * np.outer(y, s)
+        H = V.T @ H @ V + r * np.outer(s, s)
+    np.testing.assert_allclose(d, -H @ g, rtol=1e-12, atol=1e-14)
+    two_loop(S, Y, rho, head, 0, g, d, np.empty(m))  # no pairs: steepest descent
+    np.testing.assert_array_equal(d, -g)
 
 
 def test_implicit_failure_message():

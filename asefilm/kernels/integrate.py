@@ -102,3 +102,42 @@ def dot(a, b):
     for i in range(a.shape[0]):
         s += a[i] * b[i]
     return s
+
+
+@njit(**dict(JIT, fastmath=True))
+def two_loop(S, Y, rho, head, count, g, d, alphas):
+    """L-BFGS direction ``d = -H g`` by the two-loop recursion, in place.
+
+    ``S``, ``Y`` (m, n) hold the last ``count`` pairs in a ring ending at row
+    ``head`` (the newest); ``rho = 1/(s.y)``; ``alphas`` (m,) is scratch.
+    The initial inverse Hessian is ``gamma I`` with ``gamma = s.y / y.y`` of
+    the newest pair (identity with no pairs).
+    """
+    m = S.shape[0]
+    n = g.shape[0]
+    for i in range(n):
+        d[i] = -g[i]
+    for k in range(count):
+        r = (head - k) % m
+        a = 0.0
+        for i in range(n):
+            a += S[r, i] * d[i]
+        a *= rho[r]
+        alphas[r] = a
+        for i in range(n):
+            d[i] -= a * Y[r, i]
+    if count:
+        yy = 0.0
+        for i in range(n):
+            yy += Y[head, i] * Y[head, i]
+        gamma = 1.0 / (rho[head] * yy)
+        for i in range(n):
+            d[i] *= gamma
+    for k in range(count - 1, -1, -1):
+        r = (head - k) % m
+        b = 0.0
+        for i in range(n):
+            b += Y[r, i] * d[i]
+        b = alphas[r] - rho[r] * b
+        for i in range(n):
+            d[i] += b * S[r, i]
