@@ -113,7 +113,7 @@ def _lbfgs(fun, y, gtol, maxiter, m=LBFGS_MEMORY, fnoise=0.0, maxfar=3, start=No
         slope = _dot(g, d)
         if not slope < 0:  # not a descent direction: restart from the gradient
             count = 0
-            d = -g
+            np.negative(g, out=d)
             slope = _dot(g, d)
         t = 1.0
         for trial in range(40):
