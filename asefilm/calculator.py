@@ -310,6 +310,40 @@ class BiofilmCalculator(Calculator):
             self.results["stress"] = voigt_from_tensor(W.sum(axis=0)) / V.sum() \
                 if n else np.zeros(6)
 
+    def contact_jacobians(self, atoms):
+        """Gauss-Newton data of the contacts at the state of ``atoms``.
+
+        Returns ``{"cell_cell": (i, j, k, Ji, Jj), "cell_gel": (i, j, k, Jr, e)}``
+        (terms the scene lacks are absent) from :mod:`asefilm.kernels.hessian`,
+        with atom indices: contact ``c`` adds ``k_c J_c J_c^T`` to the Hessian
+        of the energy with respect to the agents' ``(x, theta)`` (``x`` only
+        for a sphere), its Gauss-Newton part.  The implicit solve builds its
+        preconditioner from it.
+        """
+        from .kernels.hessian import cellcell_jacobians, cellgel_jacobians
+        self.get_property("energy", atoms)  # neighbour lists of this state
+        p = self.params
+        species = atoms.arrays["species"]
+        cells = np.flatnonzero(species == CELL)
+        gels = np.flatnonzero(species == GEL)
+        x = np.ascontiguousarray(atoms.positions[cells])
+        u = np.ascontiguousarray(atoms.arrays["director"][cells])
+        h = 0.5 * atoms.arrays["length"][cells]
+        r = np.ascontiguousarray(atoms.arrays["radius"][cells])
+        out = {}
+        sqR = np.sqrt(p.R)
+        if "cell_cell" in self.terms and len(cells) and self._nl is not None:
+            i, j, k, Ji, Jj = cellcell_jacobians(x, u, h, r, p.E0 * sqR, p.Ec * sqR, p.shell,
+                                                 self._nl["offsets"], self._nl["nbr"])
+            out["cell_cell"] = (cells[i], cells[j], k, Ji, Jj)
+        if "cell_gel" in self.terms and len(cells) and len(gels) and self._xl is not None:
+            xs = np.ascontiguousarray(atoms.positions[gels])
+            rs = np.ascontiguousarray(atoms.arrays["radius"][gels])
+            i, j, k, Jr, e = cellgel_jacobians(x, u, h, r, xs, rs, p.E0, p.Ec, p.Rc, p.gamma_cg,
+                                               self._xl["offsets"], self._xl["nbr"])
+            out["cell_gel"] = (cells[i], gels[j], k, Jr, e)
+        return out
+
     def _gel_split(self, anchored, xs, net_terms, want_virial):
         """The network terms to evaluate and the cached contribution of the rest.
 

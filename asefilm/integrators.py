@@ -37,6 +37,8 @@ from .agents import CELL, GEL
 from .dynamics import OverdampedDynamics, SimulationUnstable
 from .kernels.integrate import advance, step_displacements
 from .kernels.integrate import dot as _dot
+from .kernels.integrate import first_loop as _first_loop
+from .kernels.integrate import second_loop as _second_loop
 from .kernels.integrate import two_loop as _two_loop
 
 __all__ = ["EulerDynamics", "HeunDynamics", "ImplicitDynamics", "ImplicitSolveError"]
@@ -82,7 +84,8 @@ def _left_jacobian_T(theta, m):
 LBFGS_MEMORY = 40
 
 
-def _lbfgs(fun, y, gtol, maxiter, m=LBFGS_MEMORY, fnoise=0.0, maxfar=3, start=None):
+def _lbfgs(fun, y, gtol, maxiter, m=LBFGS_MEMORY, fnoise=0.0, maxfar=3, start=None,
+           precond=None):
     """Minimise ``fun`` from ``y`` by L-BFGS with a backtracking Armijo line search.
 
     ``fun(y) -> (f, g, res)``; stops as soon as ``res <= gtol`` (the caller's
@@ -96,6 +99,8 @@ def _lbfgs(fun, y, gtol, maxiter, m=LBFGS_MEMORY, fnoise=0.0, maxfar=3, start=No
     beyond ``max_displacement``): the step is shortened, and when the full
     quasi-Newton step of ``maxfar`` iterations in a row leaves the domain,
     the minimum lies outside it and :class:`_TooFar` is raised.
+    ``precond(d)``, if given, multiplies ``d`` in place by the initial
+    inverse Hessian (instead of ``gamma I``, see :func:`two_loop`).
     """
     f, g, res = fun(y) if start is None else start  # start: fun(y), if already known
     n = len(y)
@@ -109,11 +114,18 @@ def _lbfgs(fun, y, gtol, maxiter, m=LBFGS_MEMORY, fnoise=0.0, maxfar=3, start=No
     nfar = 0
     stalled = False
     while res > gtol and nit < maxiter:
-        _two_loop(S, Y, rho, head, count, g, d, alphas)
+        if precond is None:
+            _two_loop(S, Y, rho, head, count, g, d, alphas)
+        else:
+            _first_loop(S, Y, rho, head, count, g, d, alphas)
+            precond(d)
+            _second_loop(S, Y, rho, head, count, d, alphas)
         slope = _dot(g, d)
         if not slope < 0:  # not a descent direction: restart from the gradient
             count = 0
             np.negative(g, out=d)
+            if precond is not None:
+                precond(d)
             slope = _dot(g, d)
         t = 1.0
         for trial in range(40):
@@ -398,10 +410,14 @@ class ImplicitDynamics(_Scheme):
     rotated state); the spin component along ``u_n`` carries the drag only.
     ``Phi`` is minimised by L-BFGS (:func:`_lbfgs`: ``memory`` pairs, backtracking
     Armijo line search, every iterate lowers ``Phi``) in variables scaled by
-    ``sqrt(diag(Z)/dt + K)`` (``preconditioner=True``; ``K`` the
-    calculator's contact stiffness of each agent, times ``L^2/12`` for
-    rotations: a Jacobi preconditioner, so that a cell in a hard-core
-    contact and a free gel sphere both see a Hessian of order one), starting
+    ``sqrt(diag(Z)/dt + K)`` (``K`` the calculator's contact stiffness of
+    each agent, times ``L^2/12`` for rotations: a Jacobi scaling, so that a
+    cell in a hard-core contact and a free gel sphere both see a Hessian of
+    order one) with, for the cells, the initial inverse Hessian of the
+    L-BFGS recursion replaced by the exact inverse of the Gauss-Newton
+    Hessian of their contacts (``preconditioner="contacts"``, see
+    :meth:`_contact_preconditioner`: the collective stiffness of cells
+    squeezed against each other, which a diagonal misses), starting
     from the previous step's velocities times ``dt`` (``predictor=True``;
     from ``dq = 0`` when that does not lower ``Phi``).  Convergence: the residual
     of the step equations, ``r = Z dq/dt - F - f_nc`` per agent, satisfies
@@ -456,9 +472,16 @@ class ImplicitDynamics(_Scheme):
         rather than jumped in one, which can land in another local minimum
         than the continuous dynamics (measured on a growing cluster: 0.024
         um from the explicit path at the default, 0.14-0.18 um with ``R``).
-    preconditioner, predictor : bool
-        The scaling and the starting point above (True: faster; False:
-        the unpreconditioned solve from rest).
+    preconditioner : {"contacts", "diagonal", False}
+        ``"contacts"`` (default; True means the same): the Jacobi scaling
+        and the cells' contact Hessian above; ``"diagonal"``: the Jacobi
+        scaling alone (by drag and contact stiffness); False: scaled by
+        the drag only.  Measured on a 16 um G-I box (100 kPa, dt = 30 s,
+        ftol 1e-2 pN, far field 0.05, to 8 cells): ``"contacts"`` 11,665
+        evaluations and 165 s against 20,479 and 233 s for ``"diagonal"``,
+        the longest solve 137 against 800 evaluations.
+    predictor : bool
+        Start from the previous step's velocities (above; False: from rest).
     explicit_below : float, s
         A step halved below this is taken instead by the adaptive explicit
         scheme (:class:`~asefilm.dynamics.OverdampedDynamics`, one
@@ -500,7 +523,7 @@ class ImplicitDynamics(_Scheme):
 
     def __init__(self, atoms, timestep, *, ftol=1e-5, maxiter=500, seed=0, growth=True,
                  growth_speedup=1.0, gel_speedup="auto", noise=True, min_timestep=None,
-                 max_displacement=None, preconditioner=True, predictor=True,
+                 max_displacement=None, preconditioner="contacts", predictor=True,
                  explicit_below=None, memory=LBFGS_MEMORY, trajectory=None):
         ftol = float(ftol)
         if isinstance(memory, bool) or not isinstance(memory, (int, np.integer)) or memory < 1:
@@ -521,7 +544,13 @@ class ImplicitDynamics(_Scheme):
                          adaptive=False, min_timestep=min_timestep,
                          max_displacement=max_displacement, trajectory=trajectory)
         self.ftol = ftol
-        self.preconditioner = 1.0 if preconditioner else 0.0
+        if preconditioner is True:
+            preconditioner = "contacts"
+        if preconditioner not in ("contacts", "diagonal", False, None):
+            raise ValueError(f"preconditioner must be 'contacts', 'diagonal' or False, got "
+                             f"{preconditioner!r}")
+        self.preconditioner = preconditioner or False
+        self._kscale = 1.0 if preconditioner else 0.0
         self.predictor = bool(predictor)
         self._dt_next = None
         self.maxiter = maxiter
@@ -542,7 +571,7 @@ class ImplicitDynamics(_Scheme):
         d.update(type="implicit-dynamics", ftol=self.ftol, maxiter=self.maxiter,
                  memory=self.memory,
                  explicit_below=self.explicit_below,
-                 preconditioner=bool(self.preconditioner), predictor=self.predictor)
+                 preconditioner=self.preconditioner, predictor=self.predictor)
         return d
 
     # ------------------------------------------------------------------
@@ -650,7 +679,205 @@ class ImplicitDynamics(_Scheme):
         L = atoms.arrays["length"]
         kt = np.repeat(K[sysd["imov"]], 3)
         kr = np.repeat(K[sysd["irot"]] * L[sysd["irot"]] ** 2 / 12.0, 3)
-        return self.preconditioner * np.concatenate([kt, kr])
+        return self._kscale * np.concatenate([kt, kr])
+
+    def _cell_dofs(self, sysd):
+        """The cells and their 6 unknowns ``(x, theta)`` in the solve (-1: none)."""
+        atoms = self.atoms
+        cells = np.flatnonzero(atoms.arrays["species"] == CELL)
+        n = len(atoms)
+        tpos = np.full(n, -1)
+        tpos[sysd["imov"]] = np.arange(len(sysd["imov"]))
+        rpos = np.full(n, -1)
+        rpos[sysd["irot"]] = np.arange(len(sysd["irot"]))
+        dofs = np.empty((len(cells), 6), np.int64)
+        dofs[:, :3] = 3 * tpos[cells, None] + np.arange(3)
+        rp = rpos[cells]
+        dofs[:, 3:] = np.where(rp[:, None] >= 0, sysd["nt"] + 3 * rp[:, None] + np.arange(3), -1)
+        return cells, dofs, tpos
+
+    #: gel spheres within this many bonds of a sphere touching a cell join the
+    #: cells in the direct block of the contact preconditioner
+    GEL_LAYERS = 0
+
+    def _contact_preconditioner(self, sysd, s, dt):
+        """The initial inverse Hessian of the L-BFGS solve near the cells.
+
+        The unknowns of the cells and of the gel spheres in contact with them
+        (and those within :attr:`GEL_LAYERS` bonds of these) get the matrix
+        ``Z/dt + H_GN``: their friction plus the Gauss-Newton Hessian of every
+        term among them, i.e. ``k J J^T`` for each cell-cell and cell-gel
+        contact (:meth:`BiofilmCalculator.contact_jacobians`), for each gel
+        bond (``k_r n n^T``) and bond angle (``k_zeta grad(zeta) grad(zeta)^T``)
+        with a member in the set (terms reaching outside it enter with the
+        outside fixed), and the exact 6x6 Hessian block of each cell's
+        substrate energy (central differences, negative eigenvalues flipped).
+        That matrix is factorised (sparse LU) once per solve; every other
+        unknown keeps the Jacobi scaling (the identity in the scaled
+        variables).  Returns ``precond(d)``, which applies ``s P^-1 s`` in
+        the solve's scaled variables ``y = s q``, or None without cells.
+
+        This captures the collective stiffness of cells squeezed against each
+        other and into the gel next to them, which the diagonal misses: where
+        the solve spent most of its iterations (measured, see the class
+        docstring).
+        """
+        import scipy.sparse as sp
+        import scipy.sparse.linalg as spla
+        atoms = self.atoms
+        calc = atoms.calc
+        cells, dofs, tpos = self._cell_dofs(sysd)
+        nc = len(cells)
+        if not nc:
+            return None
+        # any calculator may drive the dynamics; only the BiofilmCalculator
+        # knows its contacts (others: the friction block alone)
+        jac = calc.contact_jacobians(atoms) if hasattr(calc, "contact_jacobians") else {}
+        gel = getattr(calc, "gel", None)
+        near = np.zeros(len(atoms), bool)
+        if "cell_gel" in jac:
+            near[jac["cell_gel"][1]] = True
+            if gel is not None and len(gel.bonds):
+                bd = self._moving_network(gel).bonds
+                for _ in range(self.GEL_LAYERS):
+                    grow = near[bd[:, 0]] | near[bd[:, 1]]
+                    near[bd[grow].ravel()] = True
+        near &= tpos >= 0  # anchored spheres do not move
+        gels = np.flatnonzero(near)
+        # local unknowns: 6 per cell (-1: a rotation the solve lacks), 3 per gel sphere
+        g = np.concatenate([dofs.ravel(), (3 * tpos[gels, None] + np.arange(3)).ravel()])
+        nl = len(g)
+        have = g >= 0
+        gsel = g[have]
+        lsel = np.flatnonzero(have)
+        loc = np.full(len(atoms), -1)
+        loc[cells] = 6 * np.arange(nc)
+        loc[gels] = 6 * nc + 3 * np.arange(len(gels))
+        rows, cols, vals = [], [], []
+        A = sysd["A"]
+        if A is None:
+            rows.append(lsel)
+            cols.append(lsel)
+            vals.append(sysd["diag"][gsel] / dt)
+        else:
+            sub = A[gsel][:, gsel].tocoo()
+            rows.append(lsel[sub.row])
+            cols.append(lsel[sub.col])
+            vals.append(sub.data / dt)
+        missing = np.flatnonzero(~have)  # rotations of zero-length cells: identity
+        rows.append(missing)
+        cols.append(missing)
+        vals.append(np.ones(len(missing)))
+
+        def outer(terms, k):
+            # sum_c k_c J_c J_c^T for terms given as [(first local unknown, J (M, w)), ...];
+            # a member with first unknown -1 (fixed) is left out
+            for la, Ja in terms:
+                for lb, Jb in terms:
+                    ok = (la >= 0) & (lb >= 0)
+                    if not ok.any():
+                        continue
+                    wa, wb = Ja.shape[1], Jb.shape[1]
+                    ra = la[ok, None] + np.arange(wa)
+                    rb = lb[ok, None] + np.arange(wb)
+                    rows.append(np.repeat(ra, wb, axis=1).ravel())
+                    cols.append(np.tile(rb, (1, wa)).ravel())
+                    vals.append((k[ok, None, None] * Ja[ok, :, None] * Jb[ok, None, :]).ravel())
+
+        if "cell_cell" in jac:
+            i, j, k, Ji, Jj = jac["cell_cell"]
+            outer([(loc[i], Ji), (loc[j], Jj)], k)
+        if "cell_gel" in jac:
+            i, j, k, Jr, e = jac["cell_gel"]
+            outer([(loc[i], Jr), (np.where(near[j], loc[j], -1), e)], k)
+        if len(gels) and gel is not None:
+            net = self._moving_network(gel)
+            x = atoms.positions
+            bd = net.bonds
+            sel = near[bd[:, 0]] | near[bd[:, 1]]
+            if sel.any():
+                b0, b1 = bd[sel, 0], bd[sel, 1]
+                n = x[b1] - x[b0]
+                n /= np.linalg.norm(n, axis=1)[:, None]
+                outer([(np.where(near[b0], loc[b0], -1), -n),
+                       (np.where(near[b1], loc[b1], -1), n)], net.k_bond[sel])
+            an = net.angles
+            sel = near[an[:, 0]] | near[an[:, 1]] | near[an[:, 2]]
+            if sel.any():
+                ia, iv, ic = an[sel, 0], an[sel, 1], an[sel, 2]
+                uu = x[ia] - x[iv]
+                ww = x[ic] - x[iv]
+                lu = np.linalg.norm(uu, axis=1)
+                lw = np.linalg.norm(ww, axis=1)
+                uu /= lu[:, None]
+                ww /= lw[:, None]
+                cz = np.einsum("ij,ij->i", uu, ww)
+                sz = np.sqrt(np.maximum(1.0 - cz * cz, 1e-6))  # straight angles: bounded
+                ga = (cz[:, None] * uu - ww) / (lu * sz)[:, None]
+                gc = (cz[:, None] * ww - uu) / (lw * sz)[:, None]
+                outer([(np.where(near[ia], loc[ia], -1), ga),
+                       (np.where(near[iv], loc[iv], -1), -(ga + gc)),
+                       (np.where(near[ic], loc[ic], -1), gc)], net.k_angle[sel])
+        if "cell_substrate" in getattr(calc, "terms", ()):
+            Hs = self._substrate_hessian(cells)
+            ra = 6 * np.arange(nc)[:, None] + np.arange(6)
+            rows.append(np.repeat(ra, 6, axis=1).ravel())
+            cols.append(np.tile(ra, (1, 6)).ravel())
+            vals.append(Hs.ravel())
+        H = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                          shape=(nl, nl))
+        lu = spla.splu(H)
+        sl = s[gsel]
+        buf = np.zeros(nl)
+
+        def precond(d):
+            buf[lsel] = sl * d[gsel]
+            z = lu.solve(buf)
+            d[gsel] = sl * z[lsel]
+
+        return precond
+
+    def _moving_network(self, gel):
+        """The gel's bonds and angles with a member free to move (cached per
+        anchored set: the far field that an ActiveRegion freezes is left out)."""
+        anch = self.atoms.arrays["anchored"][:gel.n_particles]
+        c = getattr(self, "_netcache", None)
+        if c is None or c[0] is not gel or not np.array_equal(c[1], anch):
+            c = self._netcache = (gel, anch.copy(), gel.split(~anch)[0] if anch.any() else gel)
+        return c[2]
+
+    def _substrate_hessian(self, cells, eps=1e-6):
+        """Exact 6x6 Hessian blocks (N, 6, 6) of each cell's substrate energy
+        with respect to ``(x, theta)``, by central differences of its forces
+        and torques (one-body: every cell is displaced at once), symmetrised,
+        negative eigenvalues flipped."""
+        from .kernels.substrate import cell_substrate_forces
+        atoms = self.atoms
+        p = self.params
+        x = np.ascontiguousarray(atoms.positions[cells])
+        u = np.ascontiguousarray(atoms.arrays["director"][cells])
+        h = 0.5 * atoms.arrays["length"][cells]
+        r = np.ascontiguousarray(atoms.arrays["radius"][cells])
+        nc = len(cells)
+        H = np.zeros((nc, 6, 6))
+        for b in range(6):
+            col = []
+            for sgn in (1.0, -1.0):
+                xb, ub = x, u
+                if b < 3:
+                    xb = x.copy()
+                    xb[:, b] += sgn * eps
+                else:
+                    th = np.zeros((nc, 3))
+                    th[:, b - 3] = sgn * eps
+                    ub = _rotate(u, th)
+                _, f, t, _, _ = cell_substrate_forces(nc, xb, ub, h, r, p.E0, p.Sigma0,
+                                                      p.adhesion_width, False)
+                col.append(np.concatenate([f, t], axis=1))
+            H[:, :, b] = -(col[0] - col[1]) / (2 * eps)
+        H = 0.5 * (H + H.transpose(0, 2, 1))
+        w, V = np.linalg.eigh(H)
+        return np.einsum("nij,nj,nkj->nik", V, np.abs(w), V)
 
     def _solve(self, dt, xf, xm, x0, u0, E0):
         """Minimise Phi; returns (dq, residual, converged, system)."""
@@ -679,8 +906,11 @@ class ImplicitDynamics(_Scheme):
                 out = fun(y1)
                 if out[0] < 0.0:  # Phi(0) = 0; inf when too far
                     y0, start = y1, out
+        precond = None
+        if self.preconditioner == "contacts":
+            precond = self._contact_preconditioner(sysd, s, dt)
         y, res, nit, stalled = _lbfgs(fun, y0, self.ftol, self.maxiter, m=self.memory,
-                                      fnoise=fnoise, start=start)
+                                      fnoise=fnoise, start=start, precond=precond)
         self.niterations += nit
         if stalled and res > self.ftol:
             self.nnonsmooth += 1

@@ -105,14 +105,9 @@ def dot(a, b):
 
 
 @njit(**dict(JIT, fastmath=True))
-def two_loop(S, Y, rho, head, count, g, d, alphas):
-    """L-BFGS direction ``d = -H g`` by the two-loop recursion, in place.
-
-    ``S``, ``Y`` (m, n) hold the last ``count`` pairs in a ring ending at row
-    ``head`` (the newest); ``rho = 1/(s.y)``; ``alphas`` (m,) is scratch.
-    The initial inverse Hessian is ``gamma I`` with ``gamma = s.y / y.y`` of
-    the newest pair (identity with no pairs).
-    """
+def first_loop(S, Y, rho, head, count, g, d, alphas):
+    """First loop of the L-BFGS two-loop recursion: ``d = -g`` projected
+    through the stored pairs, newest first, in place (see :func:`two_loop`)."""
     m = S.shape[0]
     n = g.shape[0]
     for i in range(n):
@@ -126,13 +121,14 @@ def two_loop(S, Y, rho, head, count, g, d, alphas):
         alphas[r] = a
         for i in range(n):
             d[i] -= a * Y[r, i]
-    if count:
-        yy = 0.0
-        for i in range(n):
-            yy += Y[head, i] * Y[head, i]
-        gamma = 1.0 / (rho[head] * yy)
-        for i in range(n):
-            d[i] *= gamma
+
+
+@njit(**dict(JIT, fastmath=True))
+def second_loop(S, Y, rho, head, count, d, alphas):
+    """Second loop of the two-loop recursion, oldest pair first, in place,
+    after ``d`` has been multiplied by the initial inverse Hessian."""
+    m = S.shape[0]
+    n = d.shape[0]
     for k in range(count - 1, -1, -1):
         r = (head - k) % m
         b = 0.0
@@ -141,3 +137,24 @@ def two_loop(S, Y, rho, head, count, g, d, alphas):
         b = alphas[r] - rho[r] * b
         for i in range(n):
             d[i] += b * S[r, i]
+
+
+@njit(**dict(JIT, fastmath=True))
+def two_loop(S, Y, rho, head, count, g, d, alphas):
+    """L-BFGS direction ``d = -H g`` by the two-loop recursion, in place.
+
+    ``S``, ``Y`` (m, n) hold the last ``count`` pairs in a ring ending at row
+    ``head`` (the newest); ``rho = 1/(s.y)``; ``alphas`` (m,) is scratch.
+    The initial inverse Hessian is ``gamma I`` with ``gamma = s.y / y.y`` of
+    the newest pair (identity with no pairs).
+    """
+    n = g.shape[0]
+    first_loop(S, Y, rho, head, count, g, d, alphas)
+    if count:
+        yy = 0.0
+        for i in range(n):
+            yy += Y[head, i] * Y[head, i]
+        gamma = 1.0 / (rho[head] * yy)
+        for i in range(n):
+            d[i] *= gamma
+    second_loop(S, Y, rho, head, count, d, alphas)

@@ -1,0 +1,238 @@
+"""The implicit solve's contact preconditioner: Gauss-Newton data of the
+contacts, its assembly and its inverse."""
+import math
+
+import numpy as np
+import pytest
+
+from asefilm import BiofilmCalculator, Parameters, make_cells, scenes
+from asefilm.integrators import ImplicitDynamics, _rotate
+from asefilm.kernels import cellgel as CG
+from asefilm.kernels.hessian import cellgel_jacobians
+
+P = Parameters()
+
+
+def unit(v):
+    v = np.asarray(v, float)
+    return v / np.linalg.norm(v)
+
+
+def pair(gap):
+    """Two crossing rods whose centre segments are ``gap`` apart at interior
+    closest points (overlap ``2R - gap``)."""
+    u1 = unit([1.0, 0.2, 0.1])
+    u2 = unit([0.3, 1.0, -0.2])
+    nrm = unit(np.cross(u1, u2))
+    x1 = np.array([0.1, 0.2, 0.3])
+    x2 = x1 + 0.35 * u1 - 0.2 * u2 + gap * nrm  # closest points at s = 0.35, t = -0.2
+    atoms = make_cells([x1, x2], [u1, u2], [2.0, 2.4], P)
+    atoms.calc = BiofilmCalculator(P)
+    return atoms
+
+
+@pytest.mark.parametrize("gap", [1.45, 1.2, 0.9])  # shell, shell, hard core (2Rc = 1.0)
+def test_cell_cell_jacobian_is_the_force_direction_and_k_the_hertz_stiffness(gap):
+    atoms = pair(gap)
+    F = atoms.get_forces()
+    T = atoms.calc.get_property("torques", atoms)
+    i, j, k, Ji, Jj = atoms.calc.contact_jacobians(atoms)["cell_cell"]
+    assert list(i) == [0] and list(j) == [1]
+    f = np.linalg.norm(F[0])
+    # F_i = -U'(delta) d delta/dx_i, M_i = -U'(delta) d delta/dtheta_i, for each rod
+    np.testing.assert_allclose(Ji[0], -np.concatenate([F[0], T[0]]) / f, atol=1e-12)
+    np.testing.assert_allclose(Jj[0], -np.concatenate([F[1], T[1]]) / f, atol=1e-12)
+    # k = dF/d delta: move rod 2 towards rod 1 along the normal, delta grows by eps
+    e = F[0] / f
+    eps = 1e-6
+
+    def force(shift):
+        a = atoms.copy()
+        a.calc = BiofilmCalculator(P)
+        a.positions[1] += shift * e
+        return np.linalg.norm(a.get_forces()[0])
+
+    kfd = (force(eps) - force(-eps)) / (2 * eps)
+    # central difference of F(delta) ~ delta^(3/2): error eps^2 F''' ~ 1e-9 relative
+    assert k[0] == pytest.approx(kfd, rel=1e-6)
+
+
+@pytest.mark.parametrize("delta", [0.02, 0.2, 0.45])  # adhesion-dominated, shell, core
+def test_cell_gel_jacobian_and_stiffness(delta):
+    u = unit([1.0, 0.4, -0.3])
+    side = unit(np.cross(u, [0, 0, 1.0]))
+    x = np.array([[0.2, -0.1, 0.3]])
+    y = x + 0.3 * u + (P.R + 1.0 - delta) * side
+    args = dict(E0=P.E0, Ec=P.Ec, Rc=P.Rc, gamma_cg=P.gamma_cg)
+
+    def run(ys):
+        return CG.cell_gel(x, u[None], [2.0], [P.R], ys, [1.0], **args)
+
+    out = run(y)
+    fr, tr = out[2][0], out[4][0]
+    offsets = np.array([0, 1])
+    i, j, k, Jr, e = cellgel_jacobians(x, u[None], np.array([1.0]), np.array([P.R]), y,
+                                       np.array([1.0]), P.E0, P.Ec, P.Rc, P.gamma_cg,
+                                       offsets, np.array([0]))
+    fmag = float(np.dot(fr, e[0]))  # signed: negative where the adhesion wins
+    np.testing.assert_allclose(Jr[0], -np.concatenate([fr, tr]) / fmag, atol=1e-12)
+    np.testing.assert_allclose(e[0], -side, atol=1e-12)
+    eps = 1e-6
+    fp = np.dot(run(y + eps * e[0])[2][0], e[0])  # the sphere moves in: delta + eps
+    fm = np.dot(run(y - eps * e[0])[2][0], e[0])
+    kfd = (fp - fm) / (2 * eps)
+    assert k[0] == pytest.approx(max(kfd, 0.0), rel=1e-6, abs=1e-6)
+    if delta == 0.02:  # Hertz stiffness below pi gamma_cg R_eq: clamped
+        assert kfd < 0 and k[0] == 0.0
+
+
+def dense_preconditioner(dyn, sysd, s, dt):
+    """The matrix the preconditioner inverts, assembled term by term in the
+    solve's unknowns, densely: on the cells and the gel spheres touching
+    them ``Z/dt + sum k J J^T`` over contacts, gel bonds and angles with a
+    member among them (+ the substrate blocks); ``s^2`` on every other
+    unknown."""
+    assert dyn.GEL_LAYERS == 0  # the block below: cells and the spheres they touch
+    atoms = dyn.atoms
+    Pm = np.diag(s**2)
+    cells, dofs, tpos = dyn._cell_dofs(sysd)
+    jac = atoms.calc.contact_jacobians(atoms)
+    touched = {int(g) for g in jac.get("cell_gel", [(), ()])[1] if tpos[g] >= 0}
+    idx = {int(a): [d for d in dofs[c] if d >= 0] for c, a in enumerate(cells)}
+    idx.update({g: list(3 * tpos[g] + np.arange(3)) for g in touched})
+    block = sorted(d for v in idx.values() for d in v)
+    Z = np.diag(sysd["diag"]) if sysd["A"] is None else sysd["A"].toarray()
+    Pm[np.ix_(block, block)] = Z[np.ix_(block, block)] / dt
+
+    def add(members, k):
+        # members: [(atom, gradient of the term's coordinate w.r.t. its unknowns)]
+        for a, Ja in members:
+            for b, Jb in members:
+                if a in idx and b in idx:
+                    ra = np.array(idx[a])
+                    rb = np.array(idx[b])
+                    Pm[np.ix_(ra, rb)] += k * np.outer(Ja[:len(ra)], Jb[:len(rb)])
+
+    for a, b, k, Ja, Jb in zip(*jac.get("cell_cell", [()] * 5)):
+        add([(int(a), Ja), (int(b), Jb)], k)
+    for a, g, k, Jr, e in zip(*jac.get("cell_gel", [()] * 5)):
+        add([(int(a), Jr), (int(g), e)], k)
+    gel = atoms.calc.gel
+    x = atoms.positions
+    for (i, j), k in zip(gel.bonds, gel.k_bond):
+        if i in touched or j in touched:
+            n = (x[j] - x[i]) / np.linalg.norm(x[j] - x[i])
+            add([(int(i), -n), (int(j), n)], k)
+    for (i, v, j), k in zip(gel.angles, gel.k_angle):
+        if i in touched or v in touched or j in touched:
+            a, c = x[i] - x[v], x[j] - x[v]
+            la, lc = np.linalg.norm(a), np.linalg.norm(c)
+            cz = a @ c / (la * lc)
+            sz = math.sqrt(1 - cz * cz)
+            ga = (cz * a / la - c / lc) / (la * sz)  # d zeta / d x_i of zeta = acos(cz)
+            gc = (cz * c / lc - a / la) / (lc * sz)
+            add([(int(i), ga), (int(v), -(ga + gc)), (int(j), gc)], k)
+    if "cell_substrate" in atoms.calc.terms:
+        H = dyn._substrate_hessian(cells)
+        for c in range(len(cells)):
+            ok = dofs[c] >= 0
+            Pm[np.ix_(dofs[c][ok], dofs[c][ok])] += H[c][np.ix_(ok, ok)]
+    return Pm
+
+
+def grown(scene, ncells, **kw):
+    atoms = scene(seed=3, **kw)
+    dyn = ImplicitDynamics(atoms, 30.0, seed=3, ftol=1e-2, growth_speedup=1e3)
+    dyn.run_until(n_cells=ncells)
+    return atoms, dyn
+
+
+@pytest.mark.parametrize("scene", ["embedded", "sandwiched"])
+def test_preconditioner_applies_the_exact_inverse(scene):
+    """In scaled variables ``y = s q`` the preconditioner is
+    ``d -> s P^-1 (s d)`` for the matrix ``P`` above (the identity in ``y``
+    on the unknowns outside the block)."""
+    kw = dict(gel_extent=10.0) if scene == "embedded" else dict(gel_extent=(10.0, 10.0, 6.0),
+                                                                  E_gel=300.0)
+    atoms, dyn = grown(getattr(scenes, scene), 3, **kw)
+    dt = dyn.dt
+    xf, xm = dyn._noise()
+    sysd = dyn._system(dt, xf, xm)
+    s = np.sqrt(sysd["diag"] / dt + dyn._stiffness_diagonal(sysd))
+    jac = atoms.calc.contact_jacobians(atoms)
+    assert len(jac["cell_cell"][0]) and len(jac["cell_gel"][0])  # a test of something
+    precond = dyn._contact_preconditioner(sysd, s, dt)
+    Pm = dense_preconditioner(dyn, sysd, s, dt)
+    assert np.all(np.linalg.eigvalsh(Pm) > 0)
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        d = rng.normal(size=len(s))
+        want = s * np.linalg.solve(Pm, s * d)
+        got = d.copy()
+        precond(got)
+        np.testing.assert_allclose(got, want, rtol=1e-8, atol=1e-10 * np.abs(want).max())
+
+
+def test_substrate_hessian_blocks_are_the_energy_curvature():
+    """A tilted rod pressed into the glass, its ends beyond the adhesion band:
+    the 6x6 block equals second differences of the energy, its negative
+    eigenvalues flipped."""
+    u = unit([1.0, 0.3, 0.08])  # both ends pressed in by 0.176 and 0.024 um
+    atoms = make_cells([[0.0, 0.0, P.R - 0.1]], [u], [2.0], P)
+    atoms.calc = BiofilmCalculator(P, terms=("cell_substrate",))
+    dyn = ImplicitDynamics(atoms, 10.0, growth=False, noise=False)
+    H = dyn._substrate_hessian(np.array([0]))[0]
+    x0 = atoms.positions.copy()
+    u0 = atoms.arrays["director"].copy()
+
+    def E(q):
+        atoms.positions = x0 + q[:3]
+        atoms.arrays["director"] = _rotate(u0, q[None, 3:])
+        return atoms.get_potential_energy()
+
+    h = 1e-4
+    fd = np.zeros((6, 6))
+    for a in range(6):
+        for b in range(6):
+            qs = []
+            for sa, sb in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
+                q = np.zeros(6)
+                q[a] += sa * h
+                q[b] += sb * h
+                qs.append(E(q))
+            fd[a, b] = (qs[0] - qs[1] - qs[2] + qs[3]) / (4 * h * h)
+    fd = 0.5 * (fd + fd.T)
+    w, V = np.linalg.eigh(fd)
+    # the curvature is indefinite here (the adhesion of a tilted rod, -14 pN um
+    # against +1212 for its stiffest mode): the block flips that eigenvalue
+    assert w.min() < -1.0 and w.max() > 100.0
+    flipped = V @ np.diag(np.abs(w)) @ V.T
+    # second differences: O(h^2 E'''') ~ 1e-6 relative, round-off 1e-16 E/h^2
+    np.testing.assert_allclose(H, flipped, rtol=1e-4, atol=1e-4 * np.abs(fd).max())
+
+
+@pytest.mark.parametrize("scene", ["embedded", "sandwiched"])
+def test_contact_and_diagonal_preconditioners_reach_the_same_steps(scene):
+    kw = dict(gel_extent=10.0) if scene == "embedded" else dict(gel_extent=(10.0, 10.0, 6.0),
+                                                                  E_gel=300.0)
+    out = {}
+    for pc in ("contacts", "diagonal"):
+        atoms = getattr(scenes, scene)(seed=3, **kw)
+        dyn = ImplicitDynamics(atoms, 30.0, seed=3, ftol=1e-3, growth_speedup=1e3,
+                               preconditioner=pc)
+        dyn.run_until(n_cells=3)
+        out[pc] = (atoms.positions.copy(), dyn.nevaluations, dyn.get_time())
+    assert out["contacts"][2] == out["diagonal"][2]
+    # both solve each step to residual 1e-3 pN; contact stiffness >= 100 pN/um
+    # bounds the difference of the converged states by ~1e-5 um per step,
+    # accumulated over ~100 steps
+    np.testing.assert_allclose(out["contacts"][0], out["diagonal"][0], atol=2e-3)
+
+
+def test_preconditioner_argument():
+    atoms = pair(1.4)
+    with pytest.raises(ValueError, match=r"^preconditioner must be 'contacts', 'diagonal' or "
+                                         r"False, got 'lu'$"):
+        ImplicitDynamics(atoms, 1.0, preconditioner="lu")
+    assert ImplicitDynamics(atoms, 1.0, preconditioner=True).preconditioner == "contacts"
+    assert ImplicitDynamics(atoms, 1.0).todict()["preconditioner"] == "contacts"
