@@ -243,7 +243,10 @@ class OverdampedDynamics(MolecularDynamics):
         u = np.ascontiguousarray(atoms.arrays["director"][cells])
         h = 0.5 * atoms.arrays["length"][cells]
         r = np.ascontiguousarray(atoms.arrays["radius"][cells])
-        return substrate_friction_matrices(len(x), x, u, h, r, self.params.eta1)
+        # the contact area of the friction is that of the adhesion: the step of
+        # eq. (10) smoothed over adhesion_width
+        return substrate_friction_matrices(len(x), x, u, h, r, self.params.eta1,
+                                           self.params.adhesion_width)
 
     def step(self):
         atoms = self.atoms
@@ -450,7 +453,8 @@ class OverdampedDynamics(MolecularDynamics):
             W[cells] += substrate_friction_virial(
                 len(cells), x, np.ascontiguousarray(n), 0.5 * L,
                 np.ascontiguousarray(atoms.arrays["radius"][cells]), self.params.eta1,
-                np.ascontiguousarray(v[cells]), np.ascontiguousarray(w[cells]))
+                np.ascontiguousarray(v[cells]), np.ascontiguousarray(w[cells]),
+                self.params.adhesion_width)
         return W
 
     def get_stresses(self):

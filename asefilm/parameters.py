@@ -145,7 +145,8 @@ class Parameters(RangeChecked):
         smoothstep, C1) is well below the equilibrium overlaps 0.044 (flat)
         and 0.17 (vertical), so equilibria with every overlap above it are
         unchanged, and removes the force jump at lift-off that stalls the
-        implicit solver.
+        implicit solver.  The contact area of the substrate friction,
+        eq. (15)-(16), uses the same smoothed step.
     eta1 : float, Pa s
         Substrate friction coefficient, eq. (15)-(16). Paper: 2e5.
     E1 : float, Pa

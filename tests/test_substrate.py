@@ -3,11 +3,12 @@ import math
 
 import numpy as np
 import pytest
+from scipy import integrate
 
 from asefilm.kernels import substrate as S
 from asefilm.parameters import ParameterError, Parameters
 from asefilm.reference_confinement import (cell_substrate_reference, friction_reference,
-                                           gel_substrate_reference)
+                                           gel_substrate_reference, smooth_step_reference)
 
 E0, R, SIG = 300.0, 0.8, 10.0
 ETA1 = 2e5
@@ -450,10 +451,11 @@ def test_friction_matrix_symmetric_psd_and_equal_to_quadrature():
     z = rng.uniform(R - 0.2 - np.abs(u[:, 2]) * L / 2, R + np.abs(u[:, 2]) * L / 2)
     x = np.column_stack([rng.normal(size=m), rng.normal(size=m), z])
     r = np.full(m, R)
-    Zm = S.friction_matrices(x, u, L, r, eta1=ETA1)
+    # the reference integrates the printed step (adhesion width 0)
+    Zm = S.friction_matrices(x, u, L, r, eta1=ETA1, adhesion_width=0.0)
     vel = rng.normal(size=(m, 3))
     om = rng.normal(size=(m, 3))
-    Wv = S.substrate_friction_virial(m, x, u, 0.5 * L, r, ETA1, vel, om)
+    Wv = S.substrate_friction_virial(m, x, u, 0.5 * L, r, ETA1, vel, om, 0.0)
     touching = 0
     for i in range(m):
         Zi = Zm[i]
@@ -479,6 +481,269 @@ def test_friction_flat_rod_closed_form():
     np.testing.assert_allclose(np.diag(Zi)[:3], [k * L, k * L, 0.0], rtol=1e-13)
     assert Zi[5, 5] == pytest.approx(k * L**3 / 12, rel=1e-12)
     assert Zi[3, 3] == 0.0   # spin about the axis: no sliding
+
+
+# ------------------------------------------- friction with the smoothed step
+def _cuts(c, b, h, e):
+    """Axis points inside the rod where delta = c - b s is 0 or e."""
+    if b == 0:
+        return []
+    return sorted(s for s in (c / b, (c - e) / b) if -h < s < h)
+
+
+def _step_moments_quad(c, b, h, e):
+    """``int s^k H_e(c - b s) ds`` on [-h, h], k = 0, 1, 2, by adaptive
+    quadrature split where delta is 0 or e: every piece is a polynomial of
+    degree <= 5, integrated by the 21-point Gauss-Kronrod rule to round-off."""
+    pts = _cuts(c, b, h, e) or None
+    return np.array([integrate.quad(lambda s, k=k: s**k * smooth_step_reference(c - b * s, e)[0],
+                                    -h, h, points=pts, epsabs=1e-13 * h ** (k + 1),
+                                    epsrel=1e-13, limit=200)[0]
+                     for k in range(3)])
+
+
+def _printed_step_moments(c, b, h):
+    """``int s^k ds`` over the part of [-h, h] with delta > 0 (the printed step)."""
+    if b == 0:
+        lo, hi = (-h, h) if c > 0 else (0.0, 0.0)
+    else:
+        s0 = min(max(c / b, -h), h)
+        lo, hi = (-h, s0) if b > 0 else (s0, h)
+    return np.array([(hi**(k + 1) - lo**(k + 1)) / (k + 1) for k in range(3)])
+
+
+#: (c = R - z, n_z, h) with the band 0 < delta < e of width e = EW placed
+#: relative to the rod: flat, tilted (both signs of n_z), vertical
+STEP_CASES = {
+    "flat_in_band": (0.4 * EW, 0.0, 1.0),
+    "flat_at_band_edge": (EW, 0.0, 1.0),
+    "flat_above_band": (3 * EW, 0.0, 1.0),
+    "flat_off": (-0.1, 0.0, 1.0),
+    "nz_1e-12_in_band": (0.4 * EW, 1e-12, 1.0),
+    "nz_1e-12_above_band": (2 * EW, -1e-12, 1.0),
+    "band_covers_rod": (0.5 * EW, 2e-3, 1.2),        # both end overlaps in the band
+    "band_covers_rod_reversed": (0.5 * EW, -2e-3, 1.2),
+    "band_inside": (0.1, 0.3, 1.2),                 # detachment point inside
+    "band_inside_reversed": (0.1, -0.3, 1.2),
+    # first contact: the lower end overlap 0.4 e, the rest off
+    "lower_end_in_band": (-0.3 * 1.2 + 0.4 * EW, 0.3, 1.2),
+    "lower_end_in_band_reversed": (-0.3 * 1.2 + 0.4 * EW, -0.3, 1.2),
+    # whole rod in contact, the upper end overlap 0.4 e
+    "upper_end_in_band": (0.3 * 1.2 + 0.4 * EW, 0.3, 1.2),
+    "upper_end_in_band_reversed": (0.3 * 1.2 + 0.4 * EW, -0.3, 1.2),
+    "detachment_at_upper_end": (0.3 * 1.2, 0.3, 1.2),
+    "whole_rod_above_band": (0.3 * 1.2 + 1.5 * EW, 0.3, 1.2),
+    "vertical_tip_in_band": (1.0 + 0.7 * EW, 1.0, 1.0),
+    "vertical_tip_above_band": (1.0 + 0.05, 1.0, 1.0),
+    "vertical_down_tip_in_band": (1.0 + 0.7 * EW, -1.0, 1.0),
+    "vertical_short_in_band": (0.6 * EW, 1.0, 0.2 * EW),       # band longer than the rod
+}
+
+
+@pytest.mark.parametrize("name", list(STEP_CASES))
+def test_step_moments_against_quadrature(name):
+    """``int s^k H_e ds`` in closed form (flat part) plus the three-point
+    Gauss-Legendre band equals adaptive quadrature; ``k = 0`` equals the
+    energy's ``int H_e ds`` (two-point rule).  Both are exact for the
+    piecewise polynomials, so the tolerance is round-off: 1e-14 of
+    ``int |s|^k ds``."""
+    c, b, h = STEP_CASES[name]
+    got = np.array(S._step_moments(c, b, h, EW))
+    ref = _step_moments_quad(c, b, h, EW)
+    size = np.array([2 * h, h * h, 2 * h**3 / 3])
+    assert np.all(np.abs(got - ref) <= 1e-14 * size), (got, ref)
+    assert got[0] == pytest.approx(S._step_integrals(c, b, h, EW)[0], rel=0, abs=1e-14 * 2 * h)
+    # the case lies where the band matters (else the printed moments), or
+    # where it does not (flat part or no contact): both are checked
+    diff = np.abs(got - _printed_step_moments(c, b, h)).max()
+    touches_band = any(0 < c - b * s < EW for s in np.linspace(-h, h, 1001))
+    assert (diff > 1e-6 * EW * h) == touches_band, (diff, touches_band)
+
+
+def test_step_moments_random_rods_against_quadrature():
+    """Random rods of every orientation and widths 0.01 and 0.1 um, with the
+    band at the lower end, inside or at the upper end."""
+    rng = np.random.default_rng(21)
+    for e in (EW, 0.1):
+        for i in range(60):
+            b = rng.uniform(-1, 1) * (1e-3 if i < 10 else 1.0)
+            h = rng.uniform(0.05, 1.8)
+            c = abs(b) * h + rng.uniform(-2 * e, 2 * e) if i % 2 else rng.uniform(-e, e + 2 * abs(b) * h)
+            got = np.array(S._step_moments(c, b, h, e))
+            ref = _step_moments_quad(c, b, h, e)
+            size = np.array([2 * h, h * h, 2 * h**3 / 3])
+            assert np.all(np.abs(got - ref) <= 1e-14 * size), (got, ref)
+
+
+def test_step_moments_converge_to_the_printed_step():
+    """Tilted rod with the detachment point s0 inside, band ``e/|n_z|`` long
+    inside the rod: ``int s^k (H - H_e) ds = (e/b) int_0^1 (s0 - e t/b)^k
+    (1 - H(t)) dt`` with ``int t^j (1 - t^2 (3 - 2t)) dt = 1/2, 3/20, 1/15``
+    for j = 0, 1, 2: the error of the printed step is O(e), exactly
+    ``-e/(2b) s0^k + O(e^2)``; at e = 0 the printed moments themselves."""
+    for b in (0.3, -0.3, 0.05):
+        h, c = 1.2, abs(b) * 0.35
+        s0 = c / b
+        printed = _printed_step_moments(c, b, h)
+        for e in (1e-2, 1e-3, 1e-4, 1e-5):
+            q = e / abs(b)
+            sg = math.copysign(1.0, b)   # s = s0 - sg q t
+            want = -q * np.array([0.5, s0 / 2 - sg * q * 3 / 20,
+                                  s0**2 / 2 - 2 * s0 * sg * q * 3 / 20 + q * q / 15])
+            got = np.array(S._step_moments(c, b, h, e)) - printed
+            np.testing.assert_allclose(got, want, rtol=0, atol=1e-14 * 2 * h**3)
+            assert np.abs(got).max() <= q * max(abs(s0), 1.0) ** 2
+    # width 0: the kernel's moments are the printed ones (H = 1 on delta > 0)
+    z, n, L = 0.9, tilt(0.3), 2.4
+    t, m0, m1, m2 = S._area_moments(z, n[2], L / 2, R, 0.0)
+    sq = S._moments(0.5, *S._interval(R - z, n[2], L / 2)[:4])
+    w = 1 - n[2] ** 2
+    np.testing.assert_allclose([m0, m1, m2],
+                               R**0.5 * w * np.array(sq) + math.pi * R * (1 - w)
+                               * _printed_step_moments(R - z, n[2], L / 2), rtol=1e-14)
+
+
+def _area_moments_quad(z, n, L, e):
+    """``m_k = int s^k a(s) ds``, ``a = R^1/2 w delta^1/2 + pi R (1 - w) H_e``,
+    by adaptive quadrature; the square root with the algebraic end-point
+    weight where delta vanishes inside the rod."""
+    h, c, b = L / 2, R - z, n[2]
+    w = 1 - b * b
+    if b == 0:
+        lo, hi, zero = (-h, h, None) if c > 0 else (0, 0, None)
+    else:
+        s0 = c / b
+        lo, hi = (-h, min(s0, h)) if b > 0 else (max(s0, -h), h)
+        zero = None if -h >= s0 or s0 >= h else ("hi" if b > 0 else "lo")
+    m = np.zeros(3)
+    for k in range(3):
+        if hi > lo:
+            kw = dict(epsabs=1e-13 * h ** (k + 1) * max(c + abs(b) * h, 0.0) ** 0.5,
+                      epsrel=1e-13, limit=200)
+            if zero is None:
+                sq = integrate.quad(lambda s: s**k * (c - b * s) ** 0.5, lo, hi, **kw)[0]
+            else:   # delta = |b| |s - s0|
+                sq = integrate.quad(lambda s: s**k * abs(b) ** 0.5, lo, hi, weight="alg",
+                                    wvar=(0.0, 0.5) if zero == "hi" else (0.5, 0.0), **kw)[0]
+            m[k] = R**0.5 * w * sq
+        m[k] += math.pi * R * (1 - w) * (_step_moments_quad(c, b, h, e)[k] if e > 0
+                                         else _printed_step_moments(c, b, h)[k])
+    return m
+
+
+def _friction_from_moments(m, n, eta1):
+    """``Z = eta1/R int a(s) B^T P B ds`` with ``B = [I, -s [n]x]``:
+    ``B^T P B = C0 + s C1 + s^2 C2``."""
+    P = np.diag([1.0, 1.0, 0.0])
+    N = np.array([[0, -n[2], n[1]], [n[2], 0, -n[0]], [-n[1], n[0], 0]])
+    C0 = np.zeros((6, 6))
+    C0[:3, :3] = P
+    C1 = np.zeros((6, 6))
+    C1[:3, 3:] = -P @ N
+    C1[3:, :3] = -N.T @ P
+    C2 = np.zeros((6, 6))
+    C2[3:, 3:] = N.T @ P @ N
+    return eta1 / R * (m[0] * C0 + m[1] * C1 + m[2] * C2)
+
+
+@pytest.mark.parametrize("width", [EW, 0.05])
+def test_smoothed_friction_matrix_and_virial_against_quadrature(width):
+    """Friction matrix and virial with the smoothed area equal the quadrature
+    of ``a(s) B^T P B`` (relative accuracy 1e-13 requested; 1e-10 of the
+    matrix scale allows the end-point square root), on rods with end
+    overlaps in the band, the detachment point inside and n_z -> 0; they stay
+    symmetric positive semi-definite, and differ from the printed step's."""
+    rng = np.random.default_rng(22)
+    m = 36
+    u = rng.normal(size=(m, 3))
+    u[:6, 2] *= 1e-3
+    u[6:9, :2] *= 1e-3
+    u /= np.linalg.norm(u, axis=1)[:, None]
+    L = rng.uniform(0.3, 3.6, m)
+    nz = np.abs(u[:, 2])
+    kind = np.arange(m) % 3
+    # lower end in the band (first contact); upper end in or near the band; deep
+    d_low = np.where(kind == 0, rng.uniform(0, width, m), 0.0)
+    d_low = np.where(kind == 1, nz * L + rng.uniform(-width, width, m), d_low)
+    d_low = np.where(kind == 2, rng.uniform(width, 0.2, m), d_low)
+    x = np.column_stack([rng.normal(size=(m, 2)), R - d_low + nz * L / 2])
+    r = np.full(m, R)
+    Z = S.friction_matrices(x, u, L, r, eta1=ETA1, adhesion_width=width)
+    Z0 = S.friction_matrices(x, u, L, r, eta1=ETA1, adhesion_width=0.0)
+    vel = rng.normal(size=(m, 3))
+    om = rng.normal(size=(m, 3))
+    W = S.substrate_friction_virial(m, x, u, L / 2, r, ETA1, vel, om, width)
+    P = np.diag([1.0, 1.0, 0.0])
+    differ = touching = 0
+    for i in range(m):
+        mk = _area_moments_quad(x[i, 2], u[i], L[i], width)
+        Zr = _friction_from_moments(mk, u[i], ETA1)
+        sc = np.abs(Zr).max()
+        if sc == 0:   # a nearly flat rod whose both ends are off
+            assert not Z[i].any() and not W[i].any()
+            continue
+        touching += 1
+        np.testing.assert_allclose(Z[i], Zr, rtol=0, atol=1e-10 * sc)
+        np.testing.assert_allclose(Z[i], Z[i].T, rtol=0, atol=1e-14 * sc)
+        assert np.linalg.eigvalsh(Z[i]).min() >= -1e-12 * sc
+        Wr = -ETA1 / R * np.outer(u[i], P @ (mk[1] * vel[i] + mk[2] * np.cross(om[i], u[i])))
+        np.testing.assert_allclose(W[i], Wr, rtol=0,
+                                   atol=1e-10 * sc * (np.abs(vel[i]).max() + np.abs(om[i]).max()))
+        differ += np.abs(Z[i] - Z0[i]).max() > 1e-6 * sc
+    assert touching > m - 4 and differ > m // 2
+
+
+def test_friction_area_is_c1_where_the_printed_step_kinks():
+    """``m0 = R Z_uu[x, x]/eta1`` is continuous with either step, but the
+    printed step makes its slope jump: by ``pi R`` at the first contact of a
+    vertical tip (``m0 = pi R D``) and by ``pi R n_z`` where the detachment
+    point of a tilted rod reaches its upper end (the contact length
+    ``delta_low/n_z`` stops growing), as the adhesion force jumps.  With the
+    smoothed step the one-sided slopes agree to O(dl/e).
+
+    Vertical: ``m0 = pi R e (t^3 - t^4/2)`` (t = D/e < 1), ``pi R (D - e/2)``
+    beyond.  Tilted: the square-root term ``R^1/2 w 2/3 (d_low^3/2 -
+    d_up^3/2)/n_z`` (``d_up >= 0``) has a slope that changes like
+    ``d_up^1/2``; it is subtracted in closed form."""
+    def m0(x, n, L, e):
+        return S.friction_matrices([x], [n], [L], [R], eta1=ETA1,
+                                   adhesion_width=e)[0, 0, 0] * R / ETA1
+    dl = 1e-7
+    nv = np.array([0.0, 0.0, 1.0])
+    for D in (0.3 * EW, 0.8 * EW, 2 * EW):
+        t = min(D / EW, 1.0)
+        want = EW * (t**3 - t**4 / 2) if D < EW else D - EW / 2
+        assert m0([0, 0, z_lower(nv, 2.0, D)], nv, 2.0, EW) == pytest.approx(
+            math.pi * R * want, rel=1e-13)
+    th = 0.3
+    n, L = tilt(th), 2.4
+    b, w = math.sin(th), math.cos(th) ** 2
+    for e, jumps in ((EW, False), (0.05, False), (0.0, True)):
+        # first contact of a vertical tip: D = 0 + k dl
+        v = [m0([0, 0, z_lower(nv, 2.0, k * dl)], nv, 2.0, e) for k in (-2, -1, 0, 1, 2)]
+        assert v[0] == v[1] == v[2] == 0.0
+        kink = (v[4] - v[3]) / dl - (v[1] - v[0]) / dl
+        if jumps:
+            assert kink == pytest.approx(math.pi * R, rel=1e-6)
+        else:
+            # the slope pi R H_e(D) changes by at most pi R max|H_e'| 3 dl
+            assert abs(kink) <= math.pi * R * 1.5 / e * 3 * dl
+        # the upper end of the tilted rod at overlaps k dl, lower end deep
+        step = []
+        for k in (-2, -1, 0, 1, 2):
+            d_up = k * dl
+            d_low = d_up + b * L
+            sq = R**0.5 * w * 2 / 3 * (d_low**1.5 - max(d_up, 0.0) ** 1.5) / b
+            step.append(m0([0, 0, z_upper(n, L, d_up)], n, L, e) - sq)
+        # slopes in d_up (= d(delta)), on either side of the crossing
+        # continuous: the slope is at most pi R n_z
+        assert abs(step[2] - step[1]) <= 1.01 * math.pi * R * b * dl
+        kink = (step[4] - step[3]) / dl - (step[1] - step[0]) / dl
+        if jumps:
+            assert kink == pytest.approx(-math.pi * R * b, rel=1e-6)
+        else:
+            # the slope pi R n_z (1 - H_e(d_up)) changes by <= pi R n_z max|H_e'| 3 dl
+            assert abs(kink) <= math.pi * R * b * 1.5 / e * 3 * dl
 
 
 def test_gel_substrate():
@@ -540,6 +805,10 @@ def test_error_messages():
         S.cell_substrate([[0, 0, 1.0]], [[1.0, 0, 0]], [2.0], [R], E0=E0, Sigma0=1,
                          adhesion_width=-0.01)
     assert str(ei.value) == "adhesion_width = -0.01 um is outside the allowed range [0, inf)"
+    with pytest.raises(ValueError) as ei:
+        S.friction_matrices([[0, 0, 1.0]], [[1.0, 0, 0]], [2.0], [R], eta1=ETA1,
+                            adhesion_width=-0.01)
+    assert str(ei.value) == "adhesion_width = -0.01 um is outside the allowed range [0, inf)"
     with pytest.raises(ParameterError) as ei:
         Parameters(adhesion_width=-0.01)
     assert str(ei.value) == ("Parameters.adhesion_width (cell-substrate adhesion width, um) "
@@ -562,6 +831,8 @@ def test_parallel_variants_equal_serial():
     for k, args in ((S.cell_substrate_forces, (x, u, h, r, E0, SIG, EW, True)),
                     (S.cell_substrate_forces, (x, u, h, r, E0, SIG, 0.0, True)),
                     (S.substrate_friction_matrices, (x, u, h, r, ETA1)),
+                    (S.substrate_friction_matrices, (x, u, h, r, ETA1, EW)),
+                    (S.substrate_friction_virial, (x, u, h, r, ETA1, x, u, EW)),
                     (S.gel_substrate_forces, (x, r, 5e3, 50.0, True))):
         a, b = k.serial(*args), k.parallel(*args)
         for p, q in zip(a if isinstance(a, tuple) else (a,), b if isinstance(b, tuple) else (b,)):
@@ -573,5 +844,7 @@ def test_adhesion_width_defaults_agree():
     import inspect
     assert S.ADHESION_WIDTH == EW == 0.01
     sig = inspect.signature(cell_substrate_reference)
+    assert sig.parameters["adhesion_width"].default == EW
+    sig = inspect.signature(S.friction_matrices)
     assert sig.parameters["adhesion_width"].default == EW
     assert Parameters(adhesion_width=0.0).adhesion_width == 0.0

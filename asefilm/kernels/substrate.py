@@ -68,11 +68,24 @@ derivatives (up to the reversed integration limits printed in (8)-(9)).
 Friction
 --------
 Eq. (15)-(16), ``f(s) = -eta1 a(s)/R P u(s)`` with ``P = I - z z``,
-``u(s) = u + omega x (s n)`` and ``a(s)`` the integrand of eq. (10) with the
-printed step ``H`` (the friction is not an energy term), is linear
-in ``(u, omega)``: ``(F, M) = -Z (u, omega)`` with the symmetric positive
-semi-definite 6x6 matrix ``Z = eta1/R int a(s) B(s)^T P B(s) ds``,
-``B(s) = [I, -s [n]x]``, built from ``m_k = int s^k a(s) ds``, k = 0, 1, 2.
+``u(s) = u + omega x (s n)`` and the contact area density of eq. (10)::
+
+    a(s) = R^(1/2) w delta(s)^(1/2) + pi R (1 - w) H_e(delta(s)),
+
+the same smoothed step ``H_e`` as the adhesion energy (width ``e``; ``e = 0``
+is the printed step ``H``, ``a = R^(1/2) w delta^(1/2) + pi R (1 - w)`` on
+the whole overlapping part), is linear in ``(u, omega)``:
+``(F, M) = -Z (u, omega)`` with the symmetric positive semi-definite 6x6
+matrix ``Z = eta1/R int a(s) B(s)^T P B(s) ds``, ``B(s) = [I, -s [n]x]``,
+built from ``m_k = int s^k a(s) ds``, k = 0, 1, 2 (:func:`_area_moments`).
+The step moments ``int s^k H_e ds`` are the moments of ``s^k`` over the part
+with ``delta >= e`` plus the three-point Gauss-Legendre rule on the band
+``0 < delta < e``, exact for the quintic ``s^2 H_e`` (:func:`_step_moments`).
+With ``e > 0`` the moments are C1 functions of the pose, as the adhesion
+force: with the printed step ``d m0/d delta`` jumps by ``pi R |n_z|`` where
+the detachment point reaches a rod end and at first contact (``m0`` itself
+is continuous there); the smoothed step turns the jump into a ramp over
+``e``.  Where every overlap is at least ``e`` nothing changes.
 
 Gel-substrate
 -------------
@@ -250,16 +263,83 @@ def _step_integrals(c, b, h, e):
     return i0, i1, i2, i3
 
 
+#: node of the three-point Gauss-Legendre rule on [-1, 1] (the others are 0 and -node)
+_GL3_NODE = math.sqrt(0.6)
+
+
+@njit(**JIT)
+def _step_moments(c, b, h, e):
+    """Moments ``int s^k H_e(delta(s)) ds`` over the rod ``-h <= s <= h``,
+    k = 0, 1, 2 (um, um^2, um^3), of the smoothed step, ``e > 0``.
+
+    ``delta = c - b s``.  On the part with ``delta >= e`` (``H_e = 1``) the
+    moments of ``s^k`` in closed form; on the band ``0 < delta < e`` the
+    integrands are polynomials of degree 3 + k <= 5 in ``s``, integrated
+    exactly by the three-point Gauss-Legendre rule.  The parts end where
+    ``delta = 0`` or ``e``, clipped to the rod, so ``b -> 0`` divides nothing
+    by ``b``.
+    """
+    if b == 0.0:
+        if c >= e:
+            return 2.0 * h, 0.0, 2.0 * h * h * h / 3.0
+        if c <= 0.0:
+            return 0.0, 0.0, 0.0
+        fa = 0.0
+        fb = 0.0
+        s1 = -h
+        s2 = h
+    else:
+        se = min(max((c - e) / b, -h), h)    # delta = e
+        s0 = min(max(c / b, -h), h)          # delta = 0
+        if b > 0.0:                          # delta >= e below se
+            fa = -h
+            fb = se
+            s1 = se
+            s2 = s0
+        else:
+            fa = se
+            fb = h
+            s1 = s0
+            s2 = se
+    g0 = fb - fa
+    g1 = 0.5 * (fb * fb - fa * fa)
+    g2 = (fb * fb * fb - fa * fa * fa) / 3.0
+    half = 0.5 * (s2 - s1)
+    if half > 0.0:
+        mid = 0.5 * (s1 + s2)
+        off = half * _GL3_NODE
+        for k in range(3):
+            if k == 0:
+                s = mid - off
+                wk = half * (5.0 / 9.0)
+            elif k == 1:
+                s = mid
+                wk = half * (8.0 / 9.0)
+            else:
+                s = mid + off
+                wk = half * (5.0 / 9.0)
+            d = c - b * s
+            if d <= 0.0:
+                continue
+            H = 1.0
+            if d < e:
+                H = _smooth_step(d, e)[0]
+            g0 += wk * H
+            g1 += wk * s * H
+            g2 += wk * s * s * H
+    return g0, g1, g2
+
+
 @njit(**JIT)
 def substrate_one(z, nz, h, R, E0, Sigma0, width):
     """Closed-form contact integrals of one rod; ``width`` (um) is the
     adhesion width ``e`` of the smoothed step (0: the printed step).
 
-    Returns ``(touch, E, dEdc, dEdb, sf, df, m0, m1, m2)``: whether it
-    touches, the energy (pN um), ``dE/dc = F_z`` (pN), the total
-    ``dE/db`` (pN um; torque ``-dEdb n x z``), ``sf = int s f ds`` and
-    ``df = int delta f ds`` of the force density ``f`` (pN um), and the
-    friction moments ``m_k = int s^k a(s) ds`` (um^(k+2)).
+    Returns ``(touch, E, dEdc, dEdb, sf, df)``: whether it touches, the
+    energy (pN um), ``dE/dc = F_z`` (pN), the total ``dE/db`` (pN um;
+    torque ``-dEdb n x z``), and ``sf = int s f ds`` and
+    ``df = int delta f ds`` of the force density ``f`` (pN um).  The
+    friction moments are :func:`_area_moments`.
     """
     c = R - z
     b = nz
@@ -269,7 +349,7 @@ def substrate_one(z, nz, h, R, E0, Sigma0, width):
     v = 1.0 - w
     sa, ell, da, db, kind = _interval(c, b, h)
     if kind == 0 or ell <= 0.0:
-        return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0
     sR = math.sqrt(R)
     A = E0 * sR
     piR = math.pi * R
@@ -279,9 +359,6 @@ def substrate_one(z, nz, h, R, E0, Sigma0, width):
     J12, K12, M12 = _moments(0.5, sa, ell, da, db)
     Jm, Km, Mm = _moments(-0.5, sa, ell, da, db)
     sb = sa + ell
-    H0 = ell
-    H1 = 0.5 * (sb * sb - sa * sa)
-    H2 = (sb * sb * sb - sa * sa * sa) / 3.0
     # the step term: g0 = int H ds, its derivatives times (1 - w), vc = (1 - w)
     # d g0/dc and vb = (1 - w) d g0/db, and gd = int delta H' ds
     if width > 0.0:
@@ -290,7 +367,7 @@ def substrate_one(z, nz, h, R, E0, Sigma0, width):
         vb = -v * i2
     else:
         # printed step: the motion of the detachment point, without dividing by b
-        g0 = H0
+        g0 = ell
         gd = 0.0
         if kind == 1:
             vc = 0.0
@@ -308,10 +385,41 @@ def substrate_one(z, nz, h, R, E0, Sigma0, width):
     sf = -dEdb_w
     df = A * (2.0 * sR * w * J2 + 2.0 * v * J32) - 0.5 * Sigma0 * sR * w * J12 \
         - Sigma0 * piR * v * gd
+    return True, E, dEdc, dEdb, sf, df
+
+
+@njit(**JIT)
+def _area_moments(z, nz, h, R, width):
+    """Friction moments ``m_k = int s^k a(s) ds`` (um^(k+2)), k = 0, 1, 2, of
+    one rod, with the contact area density ``a(s)`` of the module docstring;
+    ``width`` (um) is the adhesion width ``e`` of the smoothed step (0: the
+    printed step, ``H = 1`` on the whole overlapping part).
+
+    Returns ``(touch, m0, m1, m2)``.
+    """
+    c = R - z
+    b = nz
+    w = 1.0 - b * b
+    if w < 0.0:
+        w = 0.0
+    v = 1.0 - w
+    sa, ell, da, db, kind = _interval(c, b, h)
+    if kind == 0 or ell <= 0.0:
+        return False, 0.0, 0.0, 0.0
+    sR = math.sqrt(R)
+    piR = math.pi * R
+    J12, K12, M12 = _moments(0.5, sa, ell, da, db)
+    if width > 0.0:
+        H0, H1, H2 = _step_moments(c, b, h, width)
+    else:
+        sb = sa + ell
+        H0 = ell
+        H1 = 0.5 * (sb * sb - sa * sa)
+        H2 = (sb * sb * sb - sa * sa * sa) / 3.0
     m0 = sR * w * J12 + piR * v * H0
     m1 = sR * w * K12 + piR * v * H1
     m2 = sR * w * M12 + piR * v * H2
-    return True, E, dEdc, dEdb, sf, df, m0, m1, m2
+    return True, m0, m1, m2
 
 
 @dual
@@ -348,7 +456,7 @@ def cell_substrate_forces(x, u, h, r, E0, Sigma0, width, want_virial):
     W = np.zeros((nv, 3, 3))
     touch = np.zeros(n, np.bool_)
     for i in prange(n):
-        t, e, fz, dEdb, sf, df, m0, m1, m2 = substrate_one(
+        t, e, fz, dEdb, sf, df = substrate_one(
             x[i, 2], u[i, 2], h[i], r[i], E0, Sigma0, width)
         if not t:
             continue
@@ -385,7 +493,7 @@ def _fill_friction(Z, i, scale, m0, m1, m2, nx, ny, nz):
 
 
 @dual
-def substrate_friction_matrices(x, u, h, r, eta1):
+def substrate_friction_matrices(x, u, h, r, eta1, width=0.0):
     """Substrate friction matrices of eq. (15)-(16).
 
     Parameters
@@ -396,6 +504,10 @@ def substrate_friction_matrices(x, u, h, r, eta1):
         Half lengths and radii.
     eta1 : float, Pa s
         Substrate friction coefficient.
+    width : float, um
+        Adhesion width ``e >= 0`` of the smoothed step ``H_e`` in the contact
+        area ``a(s)`` (module docstring), that of the adhesion energy
+        (:func:`cell_substrate_forces`); 0 is the printed step.
 
     Returns
     -------
@@ -408,26 +520,26 @@ def substrate_friction_matrices(x, u, h, r, eta1):
     n = x.shape[0]
     Z = np.zeros((n, 6, 6))
     for i in prange(n):
-        t, e, fz, dEdb, sf, df, m0, m1, m2 = substrate_one(
-            x[i, 2], u[i, 2], h[i], r[i], 0.0, 0.0, 0.0)
+        t, m0, m1, m2 = _area_moments(x[i, 2], u[i, 2], h[i], r[i], width)
         if t:
             _fill_friction(Z, i, eta1 / r[i], m0, m1, m2, u[i, 0], u[i, 1], u[i, 2])
     return Z
 
 
 @dual
-def substrate_friction_virial(x, u, h, r, eta1, vel, omega):
+def substrate_friction_virial(x, u, h, r, eta1, vel, omega, width=0.0):
     """Viscous virial ``int (s n) (x) f(s) ds`` of the friction of eq. (15).
 
     ``vel`` (N, 3) um/s and ``omega`` (N, 3) 1/s are the centre velocities
-    and angular velocities; returns (N, 3, 3) pN um,
+    and angular velocities, ``width`` (um) the adhesion width ``e >= 0`` of
+    the smoothed step in ``a(s)`` (as in :func:`substrate_friction_matrices`;
+    0 is the printed step); returns (N, 3, 3) pN um,
     ``-eta1/R n (x) P [m1 u + m2 (omega x n)]`` with ``m_k = int s^k a ds``.
     """
     n = x.shape[0]
     W = np.zeros((n, 3, 3))
     for i in prange(n):
-        t, e, fz, dEdb, sf, df, m0, m1, m2 = substrate_one(
-            x[i, 2], u[i, 2], h[i], r[i], 0.0, 0.0, 0.0)
+        t, m0, m1, m2 = _area_moments(x[i, 2], u[i, 2], h[i], r[i], width)
         if not t:
             continue
         sc = eta1 / r[i]
@@ -547,11 +659,25 @@ def cell_substrate(positions, directors, lengths, radii, *, E0, Sigma0,
     return cell_substrate_forces(len(x), x, u, h, r, E0, Sigma0, width, bool(want_virial))
 
 
-def friction_matrices(positions, directors, lengths, radii, *, eta1):
-    """Validated wrapper of :func:`substrate_friction_matrices`."""
+def friction_matrices(positions, directors, lengths, radii, *, eta1,
+                      adhesion_width=ADHESION_WIDTH):
+    """Validated wrapper of :func:`substrate_friction_matrices` (lengths ``L``,
+    not ``L/2``).
+
+    ``adhesion_width`` (um) is the width ``e`` of the smoothed step in the
+    contact area, that of :func:`cell_substrate`; 0 is the printed step.
+
+    Examples
+    --------
+    >>> Z = friction_matrices([[0, 0, 1.8 - 0.1]], [[0, 0, 1]], [2.0], [0.8],
+    ...                       eta1=1.0, adhesion_width=0.0)
+    >>> round(float(Z[0, 0, 0]), 12)   # vertical, tip overlap D: eta1 pi D
+    0.314159265359
+    """
     x, u, h, r = _rods(positions, directors, lengths, radii)
     eta1 = _positive("eta1", eta1, "Pa s", allow_zero=True)
-    return substrate_friction_matrices(len(x), x, u, h, r, eta1)
+    width = _positive("adhesion_width", adhesion_width, "um", allow_zero=True)
+    return substrate_friction_matrices(len(x), x, u, h, r, eta1, width)
 
 
 def gel_substrate(positions, radii, *, E1, Sigma1, want_virial=True):
