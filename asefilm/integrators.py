@@ -495,7 +495,20 @@ class ImplicitDynamics(_Scheme):
         16 um G-I box (10 kPa, dt = 30 s, to 8 cells) ``timestep/64`` made
         the run 2x slower (337 s, 5,783 steps against 171 s, 468), as the explicit
         steps at the hard core's limit outnumber the solves they replace.
-    seed, growth, growth_speedup, gel_speedup, noise, trajectory
+    gel_speedup : float or "auto"
+        The gel's drag factor ``c_gel``.  ``"auto"`` (default) is ``c`` (the
+        gel's time compressed by the same factor as the cells'): the implicit
+        step has no stability limit to respect, and the explicit schemes'
+        automatic factor (a gel as slow as a newborn cell in contact,
+        :class:`~asefilm.dynamics.OverdampedDynamics`, 115x the cells' drag
+        per sphere in a 10 kPa gel) makes the gel's collective modes lag:
+        measured on a 10 um G-I box (10 kPa, dt = 30 s, ftol 1e-2 pN, 2 seeds,
+        to 6 cells) against ``c_gel = 1e-4 x`` that factor (~ ``c``), the
+        factor itself gave p, tau_eq and S 60-100 % off and 0.01 x of it
+        31, 27 and 38 %, while 1e-3 x, 1e-4 x and the physical drag
+        (``c_gel = 1``) agree within 1.9 % (S), 0.35 % (p), 0.53 % (tau_eq).
+        The quasi-static gel costs the solve 2.6x the evaluations.
+    seed, growth, growth_speedup, noise, trajectory
         As for :class:`~asefilm.dynamics.OverdampedDynamics`.
 
     Attributes
@@ -539,6 +552,13 @@ class ImplicitDynamics(_Scheme):
             else None
         if max_displacement is None and p is not None:
             max_displacement = p.shell
+        if isinstance(gel_speedup, str) and gel_speedup == "auto":
+            # no stability limit: the gel's time compressed as the cells' (see above);
+            # a bad growth_speedup is reported by the base class
+            try:
+                gel_speedup = max(1.0, float(growth_speedup))
+            except (TypeError, ValueError):
+                pass
         super().__init__(atoms, timestep, seed=seed, growth=growth,
                          growth_speedup=growth_speedup, gel_speedup=gel_speedup, noise=noise,
                          adaptive=False, min_timestep=min_timestep,

@@ -104,8 +104,12 @@ SCHEMES = {
 }
 #: keys of every scheme, with defaults: ``far_field`` (gel scenes) is the
 #: confinement-error bound of the frozen far field
-#: (:class:`asefilm.gel.ActiveRegion`); 0: all the gel moves
-COMMON = dict(far_field=0.0)
+#: (:class:`asefilm.gel.ActiveRegion`); 0: all the gel moves.  ``gel_factor``
+#: > 0 sets the gel's drag factor to that multiple of the explicit scheme's
+#: automatic one (:class:`asefilm.OverdampedDynamics`, ``gel_speedup="auto"``;
+#: the gel's compression of time, measured like ``growth_speedup``); 0: the
+#: integrator's own default (for the implicit scheme ``c``)
+COMMON = dict(far_field=0.0, gel_factor=0.0)
 
 #: the preset list, per scheme (edit here); each entry overrides the defaults
 PRESETS = {
@@ -185,6 +189,8 @@ def label(s):
         parts.append(f"dt={_g(s['timestep'])} ftol={_g(s['ftol'])}")
     if s.get("far_field"):
         parts.append(f"ff={_g(s['far_field'])}")
+    if s.get("gel_factor"):
+        parts.append(f"gel x{_g(s['gel_factor'])}")
     return " ".join(parts)
 
 
@@ -255,6 +261,13 @@ def make_dynamics(setting, atoms, seed):
     noise = np.random.default_rng([seed, 1])
     growth = LineageGrowth(atoms.calc.params, seed, atoms)
     common = dict(seed=noise, growth=growth, growth_speedup=s["growth_speedup"])
+    factor = s.get("gel_factor", 0.0)
+    if factor:
+        if not factor > 0:
+            raise ValueError(f"gel_factor must be >= 0, got {factor!r}")
+        # the scene's automatic gel drag factor, scaled
+        auto = OverdampedDynamics(atoms, 1.0, growth=False, growth_speedup=s["growth_speedup"])
+        common["gel_speedup"] = max(1.0, auto.gel_speedup * factor)
     if s["scheme"] == "adaptive":
         return OverdampedDynamics(atoms, s["timestep"], safety=s["safety"], **common)
     if s["scheme"] == "euler":
