@@ -54,7 +54,8 @@ from . import _numba
 from .agents import ARRAY_SPECS, GEL, SYMBOLS
 from .kernels import gel as _gel_kernels
 from .kernels.gel import (angle_values, bond_forces, bond_lengths, build_angles,
-                          group_angles, group_bounds, relax_soft_spheres, term_bounds)
+                          group_angles, pack_angles, pack_bounds, pack_values,
+                          relax_soft_spheres, term_bounds)
 from .parameters import ParameterError, RangeChecked, _meta
 
 __all__ = ["GelParameters", "GelNetwork", "Cylinder", "prepare_gel",
@@ -280,10 +281,11 @@ class GelNetwork:
     k_bond : (B,) float64, pN/um
     angles : (A, 3) int64
         ``i, j, k`` with the vertex ``j``, sorted by vertex for speed
-        (:func:`asefilm.kernels.gel.build_angles` sorts them).  The topology
-        is never modified in place: the angles' grouping by vertex is
-        derived once and kept (:attr:`angle_groups`); replace the array
-        (``dataclasses.replace``) to change it.
+        (:func:`asefilm.kernels.gel.build_angles` sorts them).  The angle
+        terms are never modified in place: their grouping by vertex and
+        their packs for the kernel are derived once and kept
+        (:attr:`angle_groups`, :attr:`angle_packs`); replace the arrays
+        (``dataclasses.replace``) to change them.
     rest_angles : (A,) float64, rad
     k_angle : (A,) float64, pN um/rad^2
     anchored : (G,) bool
@@ -309,6 +311,7 @@ class GelNetwork:
     substrate: bool = False
     seed: int = 0
     _groups: tuple = field(default=None, init=False, repr=False, compare=False)
+    _packs: dict = field(default=None, init=False, repr=False, compare=False)
 
     @property
     def n_particles(self) -> int:
@@ -328,6 +331,29 @@ class GelNetwork:
             self._groups = cached
         return cached[1]
 
+    @property
+    def angle_packs(self) -> tuple:
+        """The arguments of :func:`asefilm.kernels.gel.packed_angle_forces` after the positions.
+
+        ``(values, members, vertex, arm_ptr, arms, pair_ptr, pairs)``: the
+        packs of :func:`asefilm.kernels.gel.pack_angles` and the rest angles
+        and stiffnesses of their slots (:func:`asefilm.kernels.gel.pack_values`).
+        The packs are derived on first use and kept while the same array is
+        the network's angles, the values while the same arrays are also its
+        rest angles and stiffnesses.
+        """
+        c = self._packs
+        if c is None or c["angles"] is not self.angles:
+            a = np.ascontiguousarray(self.angles, dtype=np.int64).reshape(-1, 3)
+            c = {"angles": self.angles, "packs": pack_angles(a), "rest": None, "k": None,
+                 "bounds": {}}
+            self._packs = c
+        if c["rest"] is not self.rest_angles or c["k"] is not self.k_angle:
+            c["rest"], c["k"] = self.rest_angles, self.k_angle
+            c["values"] = pack_values(c["packs"][6], np.ascontiguousarray(self.rest_angles, float),
+                                      np.ascontiguousarray(self.k_angle, float))
+        return (c["values"],) + c["packs"][:6]
+
     def angle_terms(self, positions, want_virial=False):
         """Energies, forces and virials of the angle term alone (kernel arrays).
 
@@ -341,12 +367,15 @@ class GelNetwork:
         -------
         energies (G,) pN um, forces (G, 3) pN, virials (G, 3, 3) pN um
         (shape (0, 3, 3) unless ``want_virial``):
-        :func:`asefilm.kernels.gel.angle_forces`.
+        :func:`asefilm.kernels.gel.packed_angle_forces`.
         """
-        groups = self.angle_groups
-        bounds = group_bounds(groups[3], _numba.num_threads())
-        return _gel_kernels.angle_forces(len(self.angles), positions, self.rest_angles,
-                                         self.k_angle, *groups, bounds, want_virial)
+        packs = self.angle_packs
+        nth = _numba.num_threads()
+        bounds = self._packs["bounds"].get(nth)
+        if bounds is None:
+            bounds = self._packs["bounds"][nth] = pack_bounds(packs[5], nth)
+        return _gel_kernels.packed_angle_forces(len(self.angles), positions, *packs, bounds,
+                                                want_virial)
 
     def compute(self, positions=None, *, want_virial=False, terms=("bonds", "angles")):
         """Energies, forces and virials of the network at ``positions``.

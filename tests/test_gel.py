@@ -11,7 +11,8 @@ from asefilm.agents import ARRAY_SPECS, GEL
 from asefilm.gel import (Cylinder, GelParameters, biaxial_compression, bond_stiffness_for,
                          prepare_gel)
 from asefilm.kernels.gel import (angle_forces, angle_values, bond_forces, group_angles,
-                                 group_bounds, term_bounds)
+                                 group_bounds, pack_angles, pack_bounds, pack_values,
+                                 packed_angle_forces, term_bounds)
 
 RNG_SEED = 20240617
 
@@ -279,6 +280,99 @@ def test_angle_kernel_equals_the_per_term_reference():
                                       got[1])
 
 
+def run_packed(x, angles, rest, k, nch=1, virial=False, parallel=False):
+    packs = pack_angles(angles)
+    kernel = packed_angle_forces.parallel if parallel else packed_angle_forces.serial
+    return kernel(x, pack_values(packs[6], rest, k), *packs[:6], pack_bounds(packs[4], nch),
+                  virial)
+
+
+def repeated_angles(rng, n=50, na=400):
+    """A 40-arm star, random angles, exact repeats, reversed repeats and ``i == k``."""
+    star = np.array([[p, 0, q] for p in range(1, 41) for q in range(p + 1, 41)], np.int64)
+    other = np.array([rng.choice(n, 3, replace=False) for _ in range(na)], np.int64)
+    angles = np.concatenate([star, other, other[:30], other[30:60, ::-1], star[:5]])
+    angles[-10:, 2] = angles[-10:, 0]  # i == k
+    return angles[rng.permutation(len(angles))]
+
+
+def test_angle_packs_cover_every_angle_once():
+    rng = np.random.default_rng(RNG_SEED + 9)
+    angles = repeated_angles(rng) + 7  # atoms 0..6 in no angle
+    members, vertex, arm_ptr, arms, pair_ptr, pairs, angle = pack_angles(angles)
+    W = vertex.shape[1]
+    np.testing.assert_array_equal(members, np.unique(angles))
+    assert angle.shape == (len(pairs), W) and arms.shape == (arm_ptr[-1], W)
+    assert len(vertex) == len(arm_ptr) - 1 == len(pair_ptr) - 1
+    assert pairs.dtype == np.uint16 and np.all(pairs[:, 0] <= pairs[:, 1])
+    # every angle in exactly one slot and lane, on its vertex and arms
+    t = angle[angle >= 0]
+    np.testing.assert_array_equal(np.sort(t), np.arange(len(angles)))
+    b = np.repeat(np.arange(len(vertex)), np.diff(pair_ptr))
+    r, L = np.nonzero(angle >= 0)
+    t = angle[r, L]
+    np.testing.assert_array_equal(members[vertex[b[r], L]], angles[t, 1])
+    ends = members[np.stack([arms[arm_ptr[b[r]] + pairs[r, 0], L],
+                             arms[arm_ptr[b[r]] + pairs[r, 1], L]], 1)]
+    np.testing.assert_array_equal(np.sort(ends, 1), np.sort(angles[t][:, [0, 2]], 1))
+    for h in range(len(vertex)):
+        # slots p-major and distinct; a lane's arms distinct, then the vertex (a zero arm)
+        pq = pairs[pair_ptr[h]:pair_ptr[h + 1]].astype(np.int64)
+        assert np.all(np.diff(pq[:, 0]) >= 0)
+        assert len(np.unique(pq[:, 0] * 65536 + pq[:, 1])) == len(pq)
+        for lane in range(W):
+            a = arms[arm_ptr[h]:arm_ptr[h + 1], lane]
+            real = a[a != vertex[h, lane]]
+            assert len(np.unique(real)) == len(real)
+            assert np.all(a[len(real):] == vertex[h, lane])
+    # repeats of an arm pair at one vertex go to other groups: the star's
+    # vertex has two lanes, and so has each repeated angle's
+    assert np.count_nonzero(members[vertex] == 7 + 0) >= 2
+
+
+def test_packed_kernel_on_repeated_angles_equals_the_reference():
+    rng = np.random.default_rng(RNG_SEED + 10)
+    angles = repeated_angles(rng)
+    x = rng.normal(size=(50, 3))
+    keep = angles[:, 0] != angles[:, 2]  # i == k: no angle for the reference
+    rest = rng.uniform(0.3, 3.0, len(angles))
+    k = rng.uniform(0.5, 2.0, len(angles))
+    got = run_packed(x, angles[keep], rest[keep], k[keep], 2, True)
+    assert_matches_ref(got, x, angles[keep], rest[keep], k[keep])
+    # an angle i-j-i has zeta = 0: the energy k rest^2/2, no net force on i
+    E, F, W = run_packed(x, angles, rest, k, 3, True)
+    ii = ~keep
+    assert E.sum() == pytest.approx(got[0].sum() + np.sum(0.5 * k[ii] * rest[ii] ** 2),
+                                    rel=1e-13)
+    np.testing.assert_allclose(F, got[1], rtol=0, atol=1e-13 * np.abs(got[1]).max())
+    for nch, parallel in ((1, False), (4, False), (3, True)):
+        for p, q in zip(run_packed(x, angles, rest, k, nch, True, parallel), (E, F, W)):
+            np.testing.assert_allclose(p, q, rtol=1e-12, atol=1e-14)
+
+
+def test_packed_kernel_touches_only_the_particles_in_angles():
+    rng = np.random.default_rng(RNG_SEED + 11)
+    sub = rng.permutation(90)[:40]  # the particles in angles, among 90
+    _, local, rest, k = random_angles(rng, 40, 150)
+    x = rng.normal(size=(90, 3))
+    angles = sub[local]
+    full = run_packed(x, angles, rest, k, 1, True)
+    # the same angles on the particles alone, numbered 0..39
+    order = np.argsort(sub)
+    compact = np.empty(90, np.int64)
+    compact[sub[order]] = np.arange(40)
+    alone = run_packed(x[sub[order]], compact[angles], rest, k, 1, True)
+    for p, q in zip(full, alone):
+        np.testing.assert_array_equal(p[sub[order]], q)
+    others = np.setdiff1d(np.arange(90), sub)
+    assert all(np.all(p[others] == 0.0) for p in full)
+    # positions of the other particles are never read
+    y = x.copy()
+    y[others] = np.nan
+    for p, q in zip(run_packed(y, angles, rest, k, 1, True), full):
+        np.testing.assert_array_equal(p, q)
+
+
 def test_member_on_the_vertex_gives_angle_zero_and_no_force():
     rng = np.random.default_rng(RNG_SEED + 6)
     x = rng.normal(size=(6, 3))
@@ -368,8 +462,10 @@ def test_network_angles_match_the_reference_at_strained_positions(block):
     r = block.compute(x, want_virial=True, terms=("angles",))
     assert_matches_ref((r["energies"], r["forces"], r["virials"]), x, block.angles,
                        block.rest_angles, block.k_angle)
-    # the vertex groups are derived once, and again when the angles are replaced
+    # the vertex groups and packs are derived once, and again when the angles are replaced
     assert block.angle_groups is block.angle_groups
+    packs = block.angle_packs
+    assert all(p is q for p, q in zip(packs, block.angle_packs))
     order = rng.permutation(len(block.angles))
     shuffled = dataclasses.replace(block, angles=block.angles[order],
                                    rest_angles=block.rest_angles[order],
@@ -378,6 +474,25 @@ def test_network_angles_match_the_reference_at_strained_positions(block):
     s = shuffled.compute(x, want_virial=True, terms=("angles",))
     assert_matches_ref((s["energies"], s["forces"], s["virials"]), x, block.angles,
                        block.rest_angles, block.k_angle)
+
+
+def test_network_angle_values_follow_replaced_stiffnesses(block):
+    rng = np.random.default_rng(RNG_SEED + 12)
+    x = block.positions + rng.normal(scale=0.05, size=block.positions.shape)
+    net = dataclasses.replace(block)
+    one = net.compute(x, terms=("angles",))
+    packs = net.angle_packs
+    net.k_angle = 2.0 * block.k_angle  # doubling is exact in every term
+    two = net.compute(x, terms=("angles",))
+    np.testing.assert_array_equal(two["forces"], 2.0 * one["forces"])
+    np.testing.assert_array_equal(two["energies"], 2.0 * one["energies"])
+    # the packs are kept, their values are not
+    assert all(p is q for p, q in zip(packs[1:], net.angle_packs[1:]))
+    assert net.angle_packs[0] is not packs[0]
+    net.rest_angles = block.rest_angles + 0.1
+    shifted = net.compute(x, terms=("angles",))
+    assert_matches_ref((shifted["energies"], shifted["forces"], np.zeros((0, 3, 3))), x,
+                       block.angles, block.rest_angles + 0.1, 2.0 * block.k_angle)
 
 
 def test_preparation_is_deterministic_for_a_seed(block):

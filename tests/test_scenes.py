@@ -117,7 +117,8 @@ def test_scenes_evaluate_only_their_terms(monkeypatch):
     dyn.get_stresses()
     # free growth: no gel kernel, no substrate kernel
     _forbid(monkeypatch, "asefilm.kernels.cellgel", ["cellgel_forces", "build_cross_list"])
-    _forbid(monkeypatch, "asefilm.kernels.gel", ["bond_forces", "angle_forces"])
+    _forbid(monkeypatch, "asefilm.kernels.gel", ["bond_forces", "angle_forces",
+                                               "packed_angle_forces"])
     atoms = scenes.free_growth(seed=0)
     dyn = OverdampedDynamics(atoms, 10.0, seed=0, growth_speedup=1000)
     dyn.run(3)

@@ -18,9 +18,11 @@ Kernels take arrays and return arrays.  Terms are split into ``bounds``
 ranges, one per thread, each with a private accumulation buffer (one
 record ``fx fy fz e`` per agent, a single cache line) that is summed in a
 second pass, so the parallel variants are race-free.  The angle kernel
-works vertex by vertex on angles grouped by :func:`group_angles` (ranges of
-groups per thread, :func:`group_bounds`): each arm of a vertex is
-normalised, and its force scattered, once.
+works on packs of 32 vertices side by side (:func:`pack_angles`, ranges of
+packs per thread, :func:`pack_bounds`): each arm of a vertex is normalised,
+and its force scattered, once, and the angles of the 32 vertices on the
+same pair of arm slots are evaluated together in a vectorised loop;
+only the particles in the angles are touched.
 """
 import math
 
@@ -142,9 +144,6 @@ def _perp_unit(ax, ay, az):
 #: or more than ``_MAX_GROUP`` angles, is split into several groups
 _MAX_ARMS = 32
 _MAX_GROUP = 256
-#: angles and arms of the groups evaluated together by :func:`angle_forces`
-_BATCH = 256
-_BATCH_ARMS = 256
 
 # atan(t) = t + t z P(z)/Q(z), z = t^2, for 0 <= t <= 0.66: Cephes ``atan``
 # (S. L. Moshier), peak relative error 1.8e-16 in float64
@@ -185,10 +184,10 @@ def _zeta(ux, uy, uz, vx, vy, vz):
     ``zeta`` is within a few ulp of the exact angle of ``u`` and ``v`` at
     every angle (relative to ``zeta`` near 0).
     ``1/sin zeta`` is 0 below :data:`_COLLINEAR`.  No branch: the function
-    is inlined into the vectorised loop of :func:`_angle_batch`, and every
+    is inlined into the vectorised loop of :func:`_pack_pairs`, and every
     angle of this module goes through it, so the rest angles of a prepared
-    network and the angles of :func:`angle_forces` at the same positions
-    agree bit for bit.
+    network and the angles of :func:`packed_angle_forces` at the same
+    positions agree bit for bit.
     """
     cs = ux * vx + uy * vy + uz * vz
     dx = ux - vx
@@ -221,46 +220,6 @@ def _zeta(ux, uy, uz, vx, vy, vz):
     isn = dq * r
     isn = isn if regular else 0.0
     return zeta, cs, isn
-
-
-@njit(**JIT)
-def _angle_batch(P, rest, k, nr, out, zero_arms):
-    """Energies and arm forces of ``nr`` angles from their unit arms (vectorised).
-
-    ``P[0:3, r]``, ``P[3:6, r]``: unit arms ``u``, ``v`` of angle ``r``;
-    ``rest``, ``k``: its rest angle and stiffness.  Fills ``out[0:3, r] =
-    k s (v - cs u)/sin`` and ``out[3:6, r] = k s (u - cs v)/sin`` (``s = zeta
-    - rest``; the forces on the two ends times their arm lengths),
-    ``out[6, r]`` a third of the energy and ``out[7, r] = 1/sin zeta``, 0 for
-    a collinear angle (the forces are then left to the caller).  With
-    ``zero_arms`` an angle with a zero arm has the angle 0 and no force.
-    """
-    third = 1.0 / 3.0
-    for r in range(nr):
-        ux = P[0, r]
-        uy = P[1, r]
-        uz = P[2, r]
-        vx = P[3, r]
-        vy = P[4, r]
-        vz = P[5, r]
-        zeta, cs, isn = _zeta(ux, uy, uz, vx, vy, vz)
-        if zero_arms:
-            ok = (ux * ux + uy * uy + uz * uz > 0.0) & (vx * vx + vy * vy + vz * vz > 0.0)
-            zeta = zeta if ok else 0.0
-            isn = isn if ok else 1.0
-        s = zeta - rest[r]
-        kk = k[r]
-        out[6, r] = third * (0.5 * kk * s * s)
-        h = kk * s * isn
-        if zero_arms:
-            h = h if ok else 0.0
-        out[0, r] = h * (vx - cs * ux)
-        out[1, r] = h * (vy - cs * uy)
-        out[2, r] = h * (vz - cs * uz)
-        out[3, r] = h * (ux - cs * vx)
-        out[4, r] = h * (uy - cs * vy)
-        out[5, r] = h * (uz - cs * vz)
-        out[7, r] = isn
 
 
 @njit(**JIT)
@@ -375,33 +334,607 @@ def group_bounds(angle_ptr, nchunks: int) -> np.ndarray:
 
 
 @njit(**JIT)
-def _unit_arms(U, Fa, na):
-    """Unit vectors and inverse lengths of the arms ``U[4:7, :na]`` (vectorised).
+def ungroup_angles(vertex, arm_ptr, arms, angle_ptr, slots):
+    """The (A, 3) int64 angles ``i, j, k`` of groups of :func:`group_angles`, in order."""
+    A = slots.shape[0]
+    angles = np.empty((A, 3), np.int64)
+    for g in range(vertex.shape[0]):
+        o = arm_ptr[g]
+        for t in range(angle_ptr[g], angle_ptr[g + 1]):
+            angles[t, 0] = arms[o + slots[t, 0]]
+            angles[t, 1] = vertex[g]
+            angles[t, 2] = arms[o + slots[t, 1]]
+    return angles
 
-    Fills ``U[0:3]`` (zero for a zero arm, as :func:`_arm`), ``U[3]`` (1/um, 0
-    for a zero arm) and zeroes the sums ``Fa``; returns whether an arm is zero.
+
+#: groups side by side in a pack of :func:`pack_angles`: the lanes of the
+#: vectorised loop of :func:`packed_angle_forces` (a loop of 16 or more
+#: iterations is vectorised; 32 lanes are 8 four-wide vectors)
+_LANES = 32
+
+
+@njit(**JIT)
+def _vertex_arms(angles, order, lo, hi, cid, slot, deg, rank, arms_out):
+    """Distinct arms of the angles ``order[lo:hi]`` of one vertex, most angles first.
+
+    Returns their number ``m`` and fills ``arms_out[:m]`` (compact ids, by
+    number of angles, descending; stable), ``slot[a]`` (the order in which
+    arm ``a`` was found) and ``rank[slot[a]]`` (its row in ``arms_out``).
     """
-    zero = False
-    for s in range(na):
-        ax = U[4, s]
-        ay = U[5, s]
-        az = U[6, s]
-        r = math.sqrt(ax * ax + ay * ay + az * az)
-        il = 1.0 / r if r > 0.0 else 0.0
-        U[0, s] = ax * il
-        U[1, s] = ay * il
-        U[2, s] = az * il
-        U[3, s] = il
-        zero |= il == 0.0
-        Fa[0, s] = 0.0
-        Fa[1, s] = 0.0
-        Fa[2, s] = 0.0
-        Fa[3, s] = 0.0
-    return zero
+    m = 0
+    for c in range(lo, hi):
+        t = order[c]
+        for e in (cid[angles[t, 0]], cid[angles[t, 2]]):
+            if slot[e] < 0:
+                slot[e] = m
+                arms_out[m] = e
+                deg[m] = 0
+                m += 1
+            deg[slot[e]] += 1
+    # stable order by degree, descending: groups of a pack then share their pairs
+    perm = np.argsort(-deg[:m], kind="mergesort")
+    tmp = arms_out[:m].copy()
+    for s in range(m):
+        rank[perm[s]] = s
+        arms_out[s] = tmp[perm[s]]
+    return m
+
+
+@njit(**JIT)
+def pack_angles(angles):
+    """Lay angles out in packs: the layout of :func:`packed_angle_forces`.
+
+    The angles of a vertex form a group with the vertex's distinct arms
+    (a second group takes the repeats when an arm pair appears twice).
+    Groups sorted by number of angles and arms are packed ``_LANES`` (32)
+    side by side: a pack has the arms of its groups as rows ``s`` with one
+    lane per group, and a list of arm pairs ``(p, q)``, the union over its
+    groups; lane ``L`` of pair slot ``r`` is the angle of group ``L`` on the
+    arms ``p, q``, or no angle.  Every angle has one slot; positions refer
+    to the compact ids of the particles in the angles.  The angles are never
+    reordered: the rest angles and stiffnesses keep their indices.
+
+    Parameters
+    ----------
+    angles : (A, 3) int64
+        Atom indices ``i, j, k``; ``j`` is the vertex.  Any order.
+
+    Returns
+    -------
+    members : (N,) int64
+        The atoms in the angles, ascending; compact id ``c`` is atom ``members[c]``.
+    vertex : (P, _LANES) int64
+        Compact id of the vertex of each lane of each pack.
+    arm_ptr : (P+1,) int64
+        Pack ``b`` has the arm rows ``arm_ptr[b]:arm_ptr[b+1]``.
+    arms : (R, _LANES) int64
+        Compact id at the end of each arm; an empty lane or a row past a
+        group's arms holds the lane's vertex (a zero arm).
+    pair_ptr : (P+1,) int64
+        Pack ``b`` has the pair slots ``pair_ptr[b]:pair_ptr[b+1]``.
+    pairs : (S, 2) uint16
+        Arm rows ``p <= q`` of each slot within its pack, ``p`` ascending.
+    angle : (S, _LANES) int64
+        Angle index in each slot and lane, -1 for none.
+    """
+    W = _LANES
+    A = angles.shape[0]
+    n = 0
+    for t in range(A):
+        for c in range(3):
+            n = max(n, angles[t, c] + 1)
+    # compact ids
+    cid = np.full(n, -1, np.int64)
+    for t in range(A):
+        for c in range(3):
+            cid[angles[t, c]] = 0
+    nm = 0
+    for i in range(n):
+        if cid[i] == 0:
+            cid[i] = nm
+            nm += 1
+    members = np.empty(nm, np.int64)
+    for i in range(n):
+        if cid[i] >= 0:
+            members[cid[i]] = i
+    # angles by vertex, stable
+    vstart = np.zeros(nm + 1, np.int64)
+    for t in range(A):
+        vstart[cid[angles[t, 1]] + 1] += 1
+    for c in range(nm):
+        vstart[c + 1] += vstart[c]
+    order = np.empty(A, np.int64)
+    fill = vstart[:-1].copy()
+    for t in range(A):
+        j = cid[angles[t, 1]]
+        order[fill[j]] = t
+        fill[j] += 1
+    # groups (a vertex and a layer of its repeated pairs) and each angle's arms
+    slot = np.full(nm, -1, np.int64)
+    deg = np.empty(nm, np.int64)
+    rank = np.empty(nm, np.int64)
+    varms = np.empty(nm, np.int64)
+    arm_list = np.empty(2 * A, np.int64)  # the arms of each vertex
+    g_vertex = np.empty(A, np.int64)
+    g_arms = np.empty(A, np.int64)  # start in arm_list
+    g_m = np.empty(A, np.int64)
+    g_na = np.zeros(A, np.int64)
+    t_group = np.empty(A, np.int64)
+    t_p = np.empty(A, np.int64)
+    t_q = np.empty(A, np.int64)
+    ng = 0
+    na = 0
+    for j in range(nm):
+        lo = vstart[j]
+        hi = vstart[j + 1]
+        if hi == lo:
+            continue
+        m = _vertex_arms(angles, order, lo, hi, cid, slot, deg, rank, varms)
+        arm_list[na:na + m] = varms[:m]
+        seen = np.zeros((m, m), np.int64)
+        layers = 1
+        for c in range(lo, hi):
+            t = order[c]
+            p = rank[slot[cid[angles[t, 0]]]]
+            q = rank[slot[cid[angles[t, 2]]]]
+            if p > q:
+                p, q = q, p
+            layer = seen[p, q]
+            seen[p, q] += 1
+            layers = max(layers, layer + 1)
+            t_group[t] = ng + layer
+            t_p[t] = p
+            t_q[t] = q
+            g_na[ng + layer] += 1
+        for layer in range(layers):
+            g_vertex[ng + layer] = j
+            g_arms[ng + layer] = na
+            g_m[ng + layer] = m
+        ng += layers
+        na += m
+        for s in range(m):
+            slot[varms[s]] = -1
+    # the angles of each group
+    gstart = np.zeros(ng + 1, np.int64)
+    for t in range(A):
+        gstart[t_group[t] + 1] += 1
+    for g in range(ng):
+        gstart[g + 1] += gstart[g]
+    gfill = gstart[:-1].copy()
+    g_angles = np.empty(A, np.int64)
+    for c in range(A):
+        t = order[c]
+        g = t_group[t]
+        g_angles[gfill[g]] = t
+        gfill[g] += 1
+    # packs of groups with about equal angle counts, most angles (then arms)
+    # first: arms ordered by degree make the angles of one count mostly the
+    # same pairs, so the union of a pack's pairs stays close to each group's
+    by_arms = np.argsort(-g_m[:ng], kind="mergesort")
+    gorder = by_arms[np.argsort(-g_na[by_arms], kind="mergesort")]
+    npk = (ng + W - 1) // W
+    vertex = np.zeros((npk, W), np.int64)
+    arm_ptr = np.zeros(npk + 1, np.int64)
+    pair_ptr = np.zeros(npk + 1, np.int64)
+    for b in range(npk):
+        mm = 0
+        for L in range(min(W, ng - b * W)):
+            g = gorder[b * W + L]
+            vertex[b, L] = g_vertex[g]
+            mm = max(mm, g_m[g])
+        arm_ptr[b + 1] = arm_ptr[b] + mm
+    arms = np.empty((arm_ptr[npk], W), np.int64)
+    for b in range(npk):
+        mm = arm_ptr[b + 1] - arm_ptr[b]
+        for L in range(W):
+            g = gorder[b * W + L] if b * W + L < ng else -1
+            for s in range(mm):
+                if g >= 0 and s < g_m[g]:
+                    arms[arm_ptr[b] + s, L] = arm_list[g_arms[g] + s]
+                else:
+                    arms[arm_ptr[b] + s, L] = vertex[b, L]
+    # pair slots: the union over the lanes, p-major
+    pmax = 0
+    for b in range(npk):
+        pmax = max(pmax, arm_ptr[b + 1] - arm_ptr[b])
+    if pmax > 65535:
+        raise ValueError("angles: a vertex has more than 65535 distinct arms "
+                         "(pack_angles stores arm rows as uint16)")
+    index = np.full((pmax, pmax), -1, np.int64)
+    S = 0
+    for b in range(npk):
+        mm = arm_ptr[b + 1] - arm_ptr[b]
+        for L in range(min(W, ng - b * W)):
+            g = gorder[b * W + L]
+            for c in range(gstart[g], gstart[g + 1]):
+                t = g_angles[c]
+                if index[t_p[t], t_q[t]] < 0:
+                    index[t_p[t], t_q[t]] = 0
+                    S += 1
+        pair_ptr[b + 1] = S
+        for p in range(mm):
+            for q in range(mm):
+                index[p, q] = -1
+    pairs = np.empty((S, 2), np.uint16)
+    angle = np.full((S, W), -1, np.int64)
+    for b in range(npk):
+        mm = arm_ptr[b + 1] - arm_ptr[b]
+        for L in range(min(W, ng - b * W)):
+            g = gorder[b * W + L]
+            for c in range(gstart[g], gstart[g + 1]):
+                t = g_angles[c]
+                index[t_p[t], t_q[t]] = 0
+        r = pair_ptr[b]
+        for p in range(mm):
+            for q in range(p, mm):
+                if index[p, q] == 0:
+                    index[p, q] = r
+                    pairs[r, 0] = p
+                    pairs[r, 1] = q
+                    r += 1
+        for L in range(min(W, ng - b * W)):
+            g = gorder[b * W + L]
+            for c in range(gstart[g], gstart[g + 1]):
+                t = g_angles[c]
+                angle[index[t_p[t], t_q[t]], L] = t
+        for p in range(mm):
+            for q in range(mm):
+                index[p, q] = -1
+    return members, vertex, arm_ptr, arms, pair_ptr, pairs, angle
+
+
+def pack_bounds(pair_ptr, nchunks: int) -> np.ndarray:
+    """Split packs into ``nchunks`` ranges of about equal numbers of pair slots.
+
+    Returns (nchunks+1,) int64 pack indices, from 0 to the number of packs.
+    """
+    return group_bounds(pair_ptr, nchunks)
+
+
+@njit(**JIT)
+def pack_values(angle, rest, k):
+    """Rest angle and stiffness of each pair slot and lane of :func:`pack_angles`.
+
+    Parameters
+    ----------
+    angle : (S, _LANES) int64
+        Angle in each slot and lane, -1 for none (:func:`pack_angles`).
+    rest : (A,) float64, rad
+    k : (A,) float64, pN um/rad^2
+
+    Returns
+    -------
+    (S, 2, _LANES) float64: ``rest``, ``k`` of the slot's angle, 0 for none
+    (a slot without an angle then adds exactly nothing).
+    """
+    W = _LANES
+    S = angle.shape[0]
+    out = np.empty((S, 2, W))
+    for r in range(S):
+        for L in range(W):
+            t = angle[r, L]
+            u = max(t, 0)
+            a = rest[u] if t >= 0 else 0.0
+            b = k[u] if t >= 0 else 0.0
+            out[r, 0, L] = a
+            out[r, 1, L] = b
+    return out
+
+
+# Scratch of one pack, flat: component ``c`` of the record of arm row ``s``,
+# lane ``L`` is at ``(n s + c) W + L`` (``n`` = 3 for the arm vectors ``X``,
+# 4 for the unit arms ``U`` and the sums ``Fs``, 9 for the virial sums ``Cs``).
+# The lanes are contiguous and the components of a record lie at constant
+# offsets, so the lane loops vectorise with a handful of run-time alias
+# checks; the arm rows of the pairs are unsigned (uint16), so the compiler
+# knows the offsets are not negative and keeps the loads contiguous (a
+# possibly negative index is wrapped, which turns the loads into gathers).
+
+
+@njit(**JIT)
+def _pack_arms(xc, vertex, arms, b, a0, m, X):
+    """Arm vectors of pack ``b`` into ``X[(3 s + d) W + L]`` (um)."""
+    W = _LANES
+    for s in range(m):
+        for L in range(W):
+            i = arms[a0 + s, L]
+            j = vertex[b, L]
+            o = 3 * s * W + L
+            X[o] = xc[i, 0] - xc[j, 0]
+            X[o + W] = xc[i, 1] - xc[j, 1]
+            X[o + 2 * W] = xc[i, 2] - xc[j, 2]
+
+
+@njit(**JIT)
+def _pack_units(X, U, Fs, Cs, m, want_virial):
+    """Unit arms and inverse lengths ``U[(4 s + d) W + L]`` from ``X`` (vectorised).
+
+    ``U`` holds ``ux uy uz 1/|a|`` (zero for a zero arm, as :func:`_arm`);
+    the sums ``Fs`` (``fx fy fz e``) and ``Cs`` (9 virial terms) are zeroed.
+    """
+    W = _LANES
+    for s in range(m):
+        for L in range(W):
+            o = 3 * s * W + L
+            ax = X[o]
+            ay = X[o + W]
+            az = X[o + 2 * W]
+            r = math.sqrt(ax * ax + ay * ay + az * az)
+            il = 1.0 / r if r > 0.0 else 0.0
+            u = 4 * s * W + L
+            U[u] = ax * il
+            U[u + W] = ay * il
+            U[u + 2 * W] = az * il
+            U[u + 3 * W] = il
+            Fs[u] = 0.0
+            Fs[u + W] = 0.0
+            Fs[u + 2 * W] = 0.0
+            Fs[u + 3 * W] = 0.0
+        if want_virial:
+            for L in range(9 * W):
+                Cs[9 * s * W + L] = 0.0
+
+
+@njit(**JIT)
+def _pack_pairs(U, Fs, Acc, RK, pairs, s0, ns):
+    """Energies and arm forces of the pair slots of a pack (vectorised over lanes).
+
+    For the angle of slot ``r``, lane ``L`` on the unit arms ``u`` (row
+    ``p``) and ``v`` (row ``q``): ``k s (v - cs u)/sin`` is added to the
+    sums of arm ``p`` and ``k s (u - cs v)/sin`` to those of arm ``q`` (the
+    forces on the two ends times their arm lengths, ``s = zeta - rest``),
+    and a third of the energy to both.  An angle with a zero arm has the
+    angle 0 and no force; an exactly collinear one (``1/sin = 0``) gets no
+    force here and is counted: the return value, for :func:`_pack_collinear`.
+    ``RK`` (ns, 2, W) holds the rest angles and stiffnesses of the pack's
+    slots (:func:`pack_values`); the sums of arm ``p`` stay in ``Acc``
+    along the run of slots on ``p``.
+    """
+    W = _LANES
+    third = 1.0 / 3.0
+    ncol = 0
+    r = 0
+    while r < ns:
+        p = pairs[s0 + r, 0]
+        r1 = r + 1
+        while r1 < ns and pairs[s0 + r1, 0] == p:
+            r1 += 1
+        for L in range(4 * W):
+            Acc[L] = 0.0
+        bp = 4 * W * p
+        for rr in range(r, r1):
+            bq = 4 * W * pairs[s0 + rr, 1]
+            for L in range(W):
+                ux = U[bp + L]
+                uy = U[bp + W + L]
+                uz = U[bp + 2 * W + L]
+                vx = U[bq + L]
+                vy = U[bq + W + L]
+                vz = U[bq + 2 * W + L]
+                ok = (U[bp + 3 * W + L] > 0.0) & (U[bq + 3 * W + L] > 0.0)
+                zeta, cs, isn = _zeta(ux, uy, uz, vx, vy, vz)
+                zeta = zeta if ok else 0.0
+                isn = isn if ok else 1.0
+                s = zeta - RK[rr, 0, L]
+                kk = RK[rr, 1, L]
+                e3 = third * (0.5 * kk * s * s)
+                h = kk * s * isn
+                h = h if ok else 0.0
+                Acc[L] += h * (vx - cs * ux)
+                Acc[W + L] += h * (vy - cs * uy)
+                Acc[2 * W + L] += h * (vz - cs * uz)
+                Acc[3 * W + L] += e3
+                Fs[bq + L] += h * (ux - cs * vx)
+                Fs[bq + W + L] += h * (uy - cs * vy)
+                Fs[bq + 2 * W + L] += h * (uz - cs * vz)
+                Fs[bq + 3 * W + L] += e3
+                ncol += (isn == 0.0) & (kk != 0.0)
+        for L in range(4 * W):
+            Fs[bp + L] += Acc[L]
+        r = r1
+    return ncol
+
+
+@njit(**JIT)
+def _pack_pairs_virial(U, X, Fs, Cs, Acc, RK, pairs, s0, ns):
+    """:func:`_pack_pairs` (the same forces, bit for bit) and the virial sums.
+
+    With the raw arms ``a`` (row ``p``) and ``b`` (row ``q``) and the arm
+    forces times lengths ``g_p, g_q`` of a slot, ``b (x) g_p`` is added to
+    ``Cs`` of arm ``p`` and ``a (x) g_q`` to that of arm ``q``
+    (:func:`_pack_scatter` turns them into the centroid shares).
+    """
+    W = _LANES
+    third = 1.0 / 3.0
+    ncol = 0
+    r = 0
+    while r < ns:
+        p = pairs[s0 + r, 0]
+        r1 = r + 1
+        while r1 < ns and pairs[s0 + r1, 0] == p:
+            r1 += 1
+        for L in range(13 * W):
+            Acc[L] = 0.0
+        bp = 4 * W * p
+        xp = 3 * W * p
+        cp = 9 * W * p
+        for rr in range(r, r1):
+            q = pairs[s0 + rr, 1]
+            bq = 4 * W * q
+            xq = 3 * W * q
+            cq = 9 * W * q
+            for L in range(W):
+                ux = U[bp + L]
+                uy = U[bp + W + L]
+                uz = U[bp + 2 * W + L]
+                vx = U[bq + L]
+                vy = U[bq + W + L]
+                vz = U[bq + 2 * W + L]
+                ok = (U[bp + 3 * W + L] > 0.0) & (U[bq + 3 * W + L] > 0.0)
+                zeta, cs, isn = _zeta(ux, uy, uz, vx, vy, vz)
+                zeta = zeta if ok else 0.0
+                isn = isn if ok else 1.0
+                s = zeta - RK[rr, 0, L]
+                kk = RK[rr, 1, L]
+                e3 = third * (0.5 * kk * s * s)
+                h = kk * s * isn
+                h = h if ok else 0.0
+                gpx = h * (vx - cs * ux)
+                gpy = h * (vy - cs * uy)
+                gpz = h * (vz - cs * uz)
+                gqx = h * (ux - cs * vx)
+                gqy = h * (uy - cs * vy)
+                gqz = h * (uz - cs * vz)
+                Acc[L] += gpx
+                Acc[W + L] += gpy
+                Acc[2 * W + L] += gpz
+                Acc[3 * W + L] += e3
+                Fs[bq + L] += gqx
+                Fs[bq + W + L] += gqy
+                Fs[bq + 2 * W + L] += gqz
+                Fs[bq + 3 * W + L] += e3
+                ncol += (isn == 0.0) & (kk != 0.0)
+                ax = X[xp + L]
+                ay = X[xp + W + L]
+                az = X[xp + 2 * W + L]
+                bx = X[xq + L]
+                by = X[xq + W + L]
+                bz = X[xq + 2 * W + L]
+                Acc[4 * W + L] += bx * gpx
+                Acc[5 * W + L] += bx * gpy
+                Acc[6 * W + L] += bx * gpz
+                Acc[7 * W + L] += by * gpx
+                Acc[8 * W + L] += by * gpy
+                Acc[9 * W + L] += by * gpz
+                Acc[10 * W + L] += bz * gpx
+                Acc[11 * W + L] += bz * gpy
+                Acc[12 * W + L] += bz * gpz
+                Cs[cq + L] += ax * gqx
+                Cs[cq + W + L] += ax * gqy
+                Cs[cq + 2 * W + L] += ax * gqz
+                Cs[cq + 3 * W + L] += ay * gqx
+                Cs[cq + 4 * W + L] += ay * gqy
+                Cs[cq + 5 * W + L] += ay * gqz
+                Cs[cq + 6 * W + L] += az * gqx
+                Cs[cq + 7 * W + L] += az * gqy
+                Cs[cq + 8 * W + L] += az * gqz
+        for L in range(4 * W):
+            Fs[bp + L] += Acc[L]
+        for L in range(9 * W):
+            Cs[cp + L] += Acc[4 * W + L]
+        r = r1
+    return ncol
+
+
+@njit(**JIT)
+def _pack_collinear(U, X, Fs, Cs, RK, pairs, s0, ns, want_virial):
+    """Forces of the exactly collinear angles of a pack (``sin zeta <= 1e-14``).
+
+    A fixed perpendicular ``n`` of ``u`` serves as the normal of both arms:
+    ``k s (n x u)`` and ``k s (v x n)`` are added to the sums of arms ``p``
+    and ``q`` (the one-sided derivative of :func:`angle_forces`).
+    """
+    W = _LANES
+    for r in range(ns):
+        p = np.int64(pairs[s0 + r, 0])
+        q = np.int64(pairs[s0 + r, 1])
+        for L in range(W):
+            kk = RK[r, 1, L]
+            ilp = U[(4 * p + 3) * W + L]
+            ilq = U[(4 * q + 3) * W + L]
+            if kk == 0.0 or ilp == 0.0 or ilq == 0.0:
+                continue
+            ux = U[4 * p * W + L]
+            uy = U[(4 * p + 1) * W + L]
+            uz = U[(4 * p + 2) * W + L]
+            vx = U[4 * q * W + L]
+            vy = U[(4 * q + 1) * W + L]
+            vz = U[(4 * q + 2) * W + L]
+            zeta, _, isn = _zeta(ux, uy, uz, vx, vy, vz)
+            if isn != 0.0:
+                continue
+            hh = kk * (zeta - RK[r, 0, L])
+            nx, ny, nz = _perp_unit(ux, uy, uz)
+            g = (hh * (ny * uz - nz * uy), hh * (nz * ux - nx * uz), hh * (nx * uy - ny * ux))
+            gq = (hh * (vy * nz - vz * ny), hh * (vz * nx - vx * nz), hh * (vx * ny - vy * nx))
+            for d in range(3):
+                Fs[(4 * p + d) * W + L] += g[d]
+                Fs[(4 * q + d) * W + L] += gq[d]
+            if want_virial:
+                for a_ in range(3):
+                    for b_ in range(3):
+                        Cs[(9 * p + 3 * a_ + b_) * W + L] += X[(3 * q + a_) * W + L] * g[b_]
+                        Cs[(9 * q + 3 * a_ + b_) * W + L] += X[(3 * p + a_) * W + L] * gq[b_]
+
+
+@njit(**JIT)
+def _pack_scatter(U, X, Fs, Cs, V, vertex, arms, b, a0, m, Ac, Wc, wv, want_virial):
+    """Add the arm sums of pack ``b`` to the members and vertices: ``Ac`` (fx fy fz e), ``Wc``.
+
+    Arm ``s`` of lane ``L`` gets the force ``f_s = Fs/|a_s|`` (left in
+    ``Fs``) and the energy sum, the vertex minus the sum of the forces and
+    half the energy sum (each angle adds a third of its energy to two arms;
+    the sums per lane in ``V``).  With the virial sums ``C_s``
+    (:func:`_pack_pairs_virial`, forces times lengths) the centroid shares
+    ``(c - x_m) (x) f_m`` of all angles add up to
+    ``C_s/(3 |a_s|) - 2 a_s (x) f_s / 3`` for the arm and
+    ``-sum_s (a_s (x) f_s + C_s/|a_s|) / 3`` for the vertex.
+    """
+    W = _LANES
+    third = 1.0 / 3.0
+    for L in range(4 * W):
+        V[L] = 0.0
+    for s in range(m):
+        u = 4 * W * s
+        for L in range(W):
+            il = U[u + 3 * W + L]
+            fx = il * Fs[u + L]
+            fy = il * Fs[u + W + L]
+            fz = il * Fs[u + 2 * W + L]
+            Fs[u + L] = fx
+            Fs[u + W + L] = fy
+            Fs[u + 2 * W + L] = fz
+            V[L] += fx
+            V[W + L] += fy
+            V[2 * W + L] += fz
+            V[3 * W + L] += Fs[u + 3 * W + L]
+    for s in range(m):
+        u = 4 * W * s
+        for L in range(W):
+            i = arms[a0 + s, L]
+            Ac[i, 0] += Fs[u + L]
+            Ac[i, 1] += Fs[u + W + L]
+            Ac[i, 2] += Fs[u + 2 * W + L]
+            Ac[i, 3] += Fs[u + 3 * W + L]
+    for L in range(W):
+        j = vertex[b, L]
+        Ac[j, 0] -= V[L]
+        Ac[j, 1] -= V[W + L]
+        Ac[j, 2] -= V[2 * W + L]
+        Ac[j, 3] += 0.5 * V[3 * W + L]
+    if want_virial:
+        for L in range(W):
+            wv[:] = 0.0
+            for s in range(m):
+                i = arms[a0 + s, L]
+                u = 4 * W * s + L
+                il = U[u + 3 * W]
+                f = (Fs[u], Fs[u + W], Fs[u + 2 * W])
+                for a_ in range(3):
+                    xa = X[(3 * s + a_) * W + L]
+                    for b_ in range(3):
+                        c = il * Cs[(9 * s + 3 * a_ + b_) * W + L]
+                        xf = xa * f[b_]
+                        Wc[i, 3 * a_ + b_] += third * c - 2.0 * third * xf
+                        wv[3 * a_ + b_] -= third * (xf + c)
+            j = vertex[b, L]
+            for a_ in range(9):
+                Wc[j, a_] += wv[a_]
 
 
 @dual
-def angle_forces(x, rest, k, vertex, arm_ptr, arms, angle_ptr, slots, bounds, want_virial):
+def packed_angle_forces(x, values, members, vertex, arm_ptr, arms, pair_ptr, pairs, bounds,
+                        want_virial):
     """Harmonic bond angles ``k/2 (zeta - rest)^2``, zeta the angle i-j-k at j.
 
     With unit arms ``u = a/|a|``, ``v = b/|b|`` (``a = x_i - x_j``,
@@ -416,23 +949,24 @@ def angle_forces(x, rest, k, vertex, arm_ptr, arms, angle_ptr, slots, bounds, wa
     then a one-sided derivative, still summing to zero with zero torque.
     An angle with a member on the vertex has the angle 0 and no force.
 
-    The angles come grouped by vertex (:func:`group_angles`): the arms of a
-    group are loaded and normalised once, its angles use only their unit
-    vectors, in a loop the compiler vectorises over batches of groups, and
-    each arm's force is scattered once.
+    The angles come in packs (:func:`pack_angles`): the arms of 32 vertex
+    groups are loaded and normalised once, side by side, and each pair slot
+    is evaluated for the 32 groups at once in a loop the compiler
+    vectorises, with contiguous loads and sums per arm (no gather or
+    scatter per angle); each arm's force is scattered once.  Only the
+    particles in the angles are touched (``members``).
 
     Parameters
     ----------
     x : (G, 3) float64, um
         Positions.
-    rest : (A,) float64, rad
-        Rest angles.
-    k : (A,) float64, pN um/rad^2
-        Angle stiffnesses.
-    vertex, arm_ptr, arms, angle_ptr, slots
-        The groups of the angles, :func:`group_angles`.
+    values : (S, 2, _LANES) float64
+        Rest angle (rad) and stiffness (pN um/rad^2) of each slot and lane,
+        :func:`pack_values`.
+    members, vertex, arm_ptr, arms, pair_ptr, pairs
+        The packs of the angles, :func:`pack_angles`.
     bounds : (nchunks+1,) int64
-        Group ranges, one per thread (:func:`group_bounds`).
+        Pack ranges, one per thread (:func:`pack_bounds`).
     want_virial : bool
         Also compute the per-agent virials (centroid convention).
 
@@ -441,183 +975,104 @@ def angle_forces(x, rest, k, vertex, arm_ptr, arms, angle_ptr, slots, bounds, wa
     energies (G,) pN um (a third of each term to each member), forces
     (G, 3) pN, virials (G, 3, 3) pN um (shape (0, 3, 3) unless ``want_virial``).
     """
+    W = _LANES
     n = x.shape[0]
+    nm = members.shape[0]
     nch = bounds.shape[0] - 1
-    nv = n if want_virial else 0
-    acc = np.zeros((nch, n, 4))  # fx fy fz e: one record per agent
-    Wb = np.zeros((nch, nv, 3, 3))
-    third = 1.0 / 3.0
+    npk = arm_ptr.shape[0] - 1
+    mmax = 0
+    for b in range(npk):
+        mmax = max(mmax, arm_ptr[b + 1] - arm_ptr[b])
+    xc = np.empty((nm, 3))
+    for c in range(nm):
+        i = members[c]
+        xc[c, 0] = x[i, 0]
+        xc[c, 1] = x[i, 1]
+        xc[c, 2] = x[i, 2]
+    acc = np.zeros((nch, nm, 4))  # fx fy fz e: one record per particle
+    Wb = np.zeros((nch, nm if want_virial else 0, 9))
     for c in prange(nch):
-        Ac = acc[c]
-        # per arm of a batch: ux uy uz 1/|a| ax ay az; force sums fx fy fz e
-        U = np.empty((7, _BATCH_ARMS))
-        Fa = np.empty((4, _BATCH_ARMS))
-        Wa = np.empty((_BATCH_ARMS if want_virial else 0, 3, 3))
-        Wv = np.empty((3, 3))
-        P = np.empty((6, _BATCH))
-        out = np.empty((8, _BATCH))
-        g = bounds[c]
-        gend = bounds[c + 1]
-        while g < gend:
-            # a batch: groups g..g1-1, angles tb.., arms ab..
-            g1 = g + 1
-            while (g1 < gend and arm_ptr[g1 + 1] - arm_ptr[g] <= _BATCH_ARMS
-                   and angle_ptr[g1 + 1] - angle_ptr[g] <= _BATCH):
-                g1 += 1
-            tb = angle_ptr[g]
-            ab = arm_ptr[g]
-            for h in range(g, g1):
-                j = vertex[h]
-                for s in range(arm_ptr[h] - ab, arm_ptr[h + 1] - ab):
-                    i = arms[ab + s]
-                    U[4, s] = x[i, 0] - x[j, 0]
-                    U[5, s] = x[i, 1] - x[j, 1]
-                    U[6, s] = x[i, 2] - x[j, 2]
-            na = arm_ptr[g1] - ab
-            zero = _unit_arms(U, Fa, na)
+        # per arm row and lane: X ax ay az (um); U ux uy uz 1/|a|; sums Fs, Cs
+        X = np.empty(3 * mmax * W)
+        U = np.empty(4 * mmax * W)
+        Fs = np.empty(4 * mmax * W)
+        Cs = np.empty(9 * mmax * W if want_virial else 0)
+        Acc = np.empty(13 * W)
+        wv = np.empty(9)
+        for b in range(bounds[c], bounds[c + 1]):
+            a0 = arm_ptr[b]
+            m = arm_ptr[b + 1] - a0
+            s0 = pair_ptr[b]
+            ns = pair_ptr[b + 1] - s0
+            _pack_arms(xc, vertex, arms, b, a0, m, X)
+            _pack_units(X, U, Fs, Cs, m, want_virial)
+            RKb = values[s0:s0 + ns]
             if want_virial:
-                Wa[:na] = 0.0
-            for h in range(g, g1):
-                o = arm_ptr[h] - ab
-                for t in range(angle_ptr[h], angle_ptr[h + 1]):
-                    p = o + slots[t, 0]
-                    q = o + slots[t, 1]
-                    r = t - tb
-                    P[0, r] = U[0, p]
-                    P[1, r] = U[1, p]
-                    P[2, r] = U[2, p]
-                    P[3, r] = U[0, q]
-                    P[4, r] = U[1, q]
-                    P[5, r] = U[2, q]
-            nr = angle_ptr[g1] - tb
-            _angle_batch(P, rest[tb:tb + nr], k[tb:tb + nr], nr, out, zero)
-            for h in range(g, g1):
-                o = arm_ptr[h] - ab
-                ve = 0.0
-                if want_virial:
-                    Wv[:] = 0.0
-                # the first arm's sums stay in registers along a run of angles
-                pc = o
-                sx = 0.0
-                sy = 0.0
-                sz = 0.0
-                se = 0.0
-                for t in range(angle_ptr[h], angle_ptr[h + 1]):
-                    p = o + slots[t, 0]
-                    q = o + slots[t, 1]
-                    r = t - tb
-                    if p != pc:
-                        Fa[0, pc] += sx
-                        Fa[1, pc] += sy
-                        Fa[2, pc] += sz
-                        Fa[3, pc] += se
-                        pc = p
-                        sx = 0.0
-                        sy = 0.0
-                        sz = 0.0
-                        se = 0.0
-                    et = out[6, r]
-                    se += et
-                    Fa[3, q] += et
-                    ve += et
-                    if out[7, r] == 0.0:
-                        # exactly collinear: a fixed normal n, f_i |a| = k s (n x u)
-                        ux = P[0, r]
-                        uy = P[1, r]
-                        uz = P[2, r]
-                        vx = P[3, r]
-                        vy = P[4, r]
-                        vz = P[5, r]
-                        hh = k[t] * (_zeta(ux, uy, uz, vx, vy, vz)[0] - rest[t])
-                        nx, ny, nz = _perp_unit(ux, uy, uz)
-                        out[0, r] = hh * (ny * uz - nz * uy)
-                        out[1, r] = hh * (nz * ux - nx * uz)
-                        out[2, r] = hh * (nx * uy - ny * ux)
-                        out[3, r] = hh * (vy * nz - vz * ny)
-                        out[4, r] = hh * (vz * nx - vx * nz)
-                        out[5, r] = hh * (vx * ny - vy * nx)
-                    sx += out[0, r]
-                    sy += out[1, r]
-                    sz += out[2, r]
-                    Fa[0, q] += out[3, r]
-                    Fa[1, q] += out[4, r]
-                    Fa[2, q] += out[5, r]
-                    if want_virial:
-                        # centroid relative to the vertex: g = (a + b)/3
-                        ilp = U[3, p]
-                        ilq = U[3, q]
-                        fi = (ilp * out[0, r], ilp * out[1, r], ilp * out[2, r])
-                        fk = (ilq * out[3, r], ilq * out[4, r], ilq * out[5, r])
-                        fj = (-fi[0] - fk[0], -fi[1] - fk[1], -fi[2] - fk[2])
-                        gx = (U[4, p] + U[4, q]) * third
-                        gy = (U[5, p] + U[5, q]) * third
-                        gz = (U[6, p] + U[6, q]) * third
-                        ri = (gx - U[4, p], gy - U[5, p], gz - U[6, p])
-                        rj = (gx, gy, gz)
-                        rk = (gx - U[4, q], gy - U[5, q], gz - U[6, q])
-                        for a_ in range(3):
-                            for b_ in range(3):
-                                Wa[p, a_, b_] += ri[a_] * fi[b_]
-                                Wv[a_, b_] += rj[a_] * fj[b_]
-                                Wa[q, a_, b_] += rk[a_] * fk[b_]
-                Fa[0, pc] += sx
-                Fa[1, pc] += sy
-                Fa[2, pc] += sz
-                Fa[3, pc] += se
-                # scatter: each arm once, the vertex takes minus their sum
-                vx = 0.0
-                vy = 0.0
-                vz = 0.0
-                for s in range(arm_ptr[h] - ab, arm_ptr[h + 1] - ab):
-                    i = arms[ab + s]
-                    il = U[3, s]
-                    fx = il * Fa[0, s]
-                    fy = il * Fa[1, s]
-                    fz = il * Fa[2, s]
-                    Ac[i, 0] += fx
-                    Ac[i, 1] += fy
-                    Ac[i, 2] += fz
-                    Ac[i, 3] += Fa[3, s]
-                    vx += fx
-                    vy += fy
-                    vz += fz
-                    if want_virial:
-                        for a_ in range(3):
-                            for b_ in range(3):
-                                Wb[c, i, a_, b_] += Wa[s, a_, b_]
-                j = vertex[h]
-                Ac[j, 0] -= vx
-                Ac[j, 1] -= vy
-                Ac[j, 2] -= vz
-                Ac[j, 3] += ve
-                if want_virial:
-                    for a_ in range(3):
-                        for b_ in range(3):
-                            Wb[c, j, a_, b_] += Wv[a_, b_]
-            g = g1
-    E = np.empty(n)
-    F = np.empty((n, 3))
-    W = np.zeros((nv, 3, 3))
-    for i in prange(n):
-        s0 = 0.0
-        s1 = 0.0
-        s2 = 0.0
-        s3 = 0.0
-        for c in range(nch):
-            s0 += acc[c, i, 0]
-            s1 += acc[c, i, 1]
-            s2 += acc[c, i, 2]
-            s3 += acc[c, i, 3]
-        F[i, 0] = s0
-        F[i, 1] = s1
-        F[i, 2] = s2
-        E[i] = s3
+                ncol = _pack_pairs_virial(U, X, Fs, Cs, Acc, RKb, pairs, s0, ns)
+            else:
+                ncol = _pack_pairs(U, Fs, Acc, RKb, pairs, s0, ns)
+            if ncol > 0:
+                _pack_collinear(U, X, Fs, Cs, RKb, pairs, s0, ns, want_virial)
+            _pack_scatter(U, X, Fs, Cs, Acc, vertex, arms, b, a0, m, acc[c], Wb[c], wv,
+                          want_virial)
+    E = np.zeros(n)
+    F = np.zeros((n, 3))
+    Wt = np.zeros((n if want_virial else 0, 3, 3))
+    for c in prange(nm):
+        i = members[c]
+        fx = 0.0
+        fy = 0.0
+        fz = 0.0
+        e = 0.0
+        for h in range(nch):
+            fx += acc[h, c, 0]
+            fy += acc[h, c, 1]
+            fz += acc[h, c, 2]
+            e += acc[h, c, 3]
+        F[i, 0] = fx
+        F[i, 1] = fy
+        F[i, 2] = fz
+        E[i] = e
         if want_virial:
-            for c in range(nch):
+            for h in range(nch):
                 for a in range(3):
                     for q in range(3):
-                        W[i, a, q] += Wb[c, i, a, q]
-    return E, F, W
+                        Wt[i, a, q] += Wb[h, c, 3 * a + q]
+    return E, F, Wt
+
+
+class _GroupedAngleForces:
+    """:func:`packed_angle_forces` on angles grouped by :func:`group_angles`.
+
+    ``angle_forces(n, x, rest, k, vertex, arm_ptr, arms, angle_ptr, slots,
+    bounds, want_virial)``: the groups are packed on each call
+    (:func:`pack_angles`) into as many thread ranges as ``bounds`` has
+    (:func:`pack_bounds`), so the results are those of
+    :func:`packed_angle_forces`.  Callers that evaluate the same angles
+    repeatedly pack them once (:attr:`asefilm.gel.GelNetwork.angle_packs`).
+    ``angle_forces.serial`` and ``angle_forces.parallel`` run the two
+    compiled variants, calling picks by size as :class:`asefilm._numba.Dual`.
+    """
+
+    __name__ = "angle_forces"
+
+    def _packed(self, x, rest, k, vertex, arm_ptr, arms, angle_ptr, slots, bounds, want_virial):
+        packs = pack_angles(ungroup_angles(vertex, arm_ptr, arms, angle_ptr, slots))
+        return (x, pack_values(packs[6], rest, k), *packs[:6],
+                pack_bounds(packs[4], len(bounds) - 1), want_virial)
+
+    def serial(self, *args):
+        return packed_angle_forces.serial(*self._packed(*args))
+
+    def parallel(self, *args):
+        return packed_angle_forces.parallel(*self._packed(*args))
+
+    def __call__(self, n, *args):
+        return packed_angle_forces(n, *self._packed(*args))
+
+
+#: harmonic bond angles on grouped angles (:class:`_GroupedAngleForces`)
+angle_forces = _GroupedAngleForces()
 
 
 @njit(**JIT)
