@@ -717,7 +717,9 @@ class ImplicitDynamics(_Scheme):
         return cells, dofs, tpos
 
     #: gel spheres within this many bonds of a sphere touching a cell join the
-    #: cells in the direct block of the contact preconditioner
+    #: cells in the direct block of the contact preconditioner (measured on a
+    #: 16 um G-I box, 100 kPa, to 4 cells: 1 layer saved 7 % of the evaluations
+    #: and made each factorisation 6x dearer, 81 against 12 ms)
     GEL_LAYERS = 0
 
     def _contact_preconditioner(self, sysd, s, dt):
