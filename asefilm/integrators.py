@@ -477,9 +477,10 @@ class ImplicitDynamics(_Scheme):
         and the cells' contact Hessian above; ``"diagonal"``: the Jacobi
         scaling alone (by drag and contact stiffness); False: scaled by
         the drag only.  Measured on a 16 um G-I box (100 kPa, dt = 30 s,
-        ftol 1e-2 pN, far field 0.05, to 8 cells): ``"contacts"`` 11,665
-        evaluations and 165 s against 20,479 and 233 s for ``"diagonal"``,
-        the longest solve 137 against 800 evaluations.
+        ftol 1e-2 pN, far field 0.05, to 8 cells, with the explicit
+        schemes' gel drag): ``"contacts"`` 11,635 evaluations and 164 s
+        against 20,479 and 236 s for ``"diagonal"``, the longest solve 63
+        against 500 evaluations.
     predictor : bool
         Start from the previous step's velocities (above; False: from rest).
     explicit_below : float, s
@@ -552,17 +553,17 @@ class ImplicitDynamics(_Scheme):
             else None
         if max_displacement is None and p is not None:
             max_displacement = p.shell
-        if isinstance(gel_speedup, str) and gel_speedup == "auto":
-            # no stability limit: the gel's time compressed as the cells' (see above);
-            # a bad growth_speedup is reported by the base class
-            try:
-                gel_speedup = max(1.0, float(growth_speedup))
-            except (TypeError, ValueError):
-                pass
+        auto = isinstance(gel_speedup, str) and gel_speedup == "auto"
         super().__init__(atoms, timestep, seed=seed, growth=growth,
                          growth_speedup=growth_speedup, gel_speedup=gel_speedup, noise=noise,
                          adaptive=False, min_timestep=min_timestep,
                          max_displacement=max_displacement, trajectory=trajectory)
+        #: the gel drag factor of the explicit steps of ``explicit_below`` (they
+        #: need the explicit schemes' automatic factor, or the gel limits them)
+        self._gel_explicit = self.gel_speedup
+        if auto:
+            # no stability limit: the gel's time compressed as the cells' (see above)
+            self.gel_speedup = max(1.0, self.growth_speedup)
         self.ftol = ftol
         if preconditioner is True:
             preconditioner = "contacts"
@@ -812,25 +813,27 @@ class ImplicitDynamics(_Scheme):
         if "cell_gel" in jac:
             i, j, k, Jr, e = jac["cell_gel"]
             outer([(loc[i], Jr), (np.where(near[j], loc[j], -1), e)], k)
+        terms = getattr(calc, "terms", ())
         if len(gels) and gel is not None:
             net = self._moving_network(gel)
             x = atoms.positions
             bd = net.bonds
-            sel = near[bd[:, 0]] | near[bd[:, 1]]
-            if sel.any():
+            sel = (near[bd[:, 0]] | near[bd[:, 1]]) if "gel_bonds" in terms else []
+            if np.any(sel):
                 b0, b1 = bd[sel, 0], bd[sel, 1]
                 n = x[b1] - x[b0]
-                n /= np.linalg.norm(n, axis=1)[:, None]
+                n /= np.maximum(np.linalg.norm(n, axis=1), 1e-12)[:, None]
                 outer([(np.where(near[b0], loc[b0], -1), -n),
                        (np.where(near[b1], loc[b1], -1), n)], net.k_bond[sel])
             an = net.angles
-            sel = near[an[:, 0]] | near[an[:, 1]] | near[an[:, 2]]
-            if sel.any():
+            sel = (near[an[:, 0]] | near[an[:, 1]] | near[an[:, 2]]) \
+                if "gel_angles" in terms else []
+            if np.any(sel):
                 ia, iv, ic = an[sel, 0], an[sel, 1], an[sel, 2]
                 uu = x[ia] - x[iv]
                 ww = x[ic] - x[iv]
-                lu = np.linalg.norm(uu, axis=1)
-                lw = np.linalg.norm(ww, axis=1)
+                lu = np.maximum(np.linalg.norm(uu, axis=1), 1e-12)
+                lw = np.maximum(np.linalg.norm(ww, axis=1), 1e-12)
                 uu /= lu[:, None]
                 ww /= lw[:, None]
                 cz = np.einsum("ij,ij->i", uu, ww)
@@ -840,7 +843,7 @@ class ImplicitDynamics(_Scheme):
                 outer([(np.where(near[ia], loc[ia], -1), ga),
                        (np.where(near[iv], loc[iv], -1), -(ga + gc)),
                        (np.where(near[ic], loc[ic], -1), gc)], net.k_angle[sel])
-        if "cell_substrate" in getattr(calc, "terms", ()):
+        if "cell_substrate" in terms:
             Hs = self._substrate_hessian(cells)
             ra = 6 * np.arange(nc)[:, None] + np.arange(6)
             rows.append(np.repeat(ra, 6, axis=1).ravel())
@@ -911,6 +914,10 @@ class ImplicitDynamics(_Scheme):
             phi, g, res = self._objective(q, sysd, x0, u0, E0)
             return phi, (None if g is None else g / s), res
 
+        # at the start of the step, as the scaling s
+        precond = None
+        if self.preconditioner == "contacts":
+            precond = self._contact_preconditioner(sysd, s, dt)
         # round-off of the energy sum, a few ulps per agent
         fnoise = 1e-15 * len(self.atoms) * max(abs(E0), 1e-300)
         y0 = np.zeros(len(s))
@@ -928,9 +935,6 @@ class ImplicitDynamics(_Scheme):
                 out = fun(y1)
                 if out[0] < 0.0:  # Phi(0) = 0; inf when too far
                     y0, start = y1, out
-        precond = None
-        if self.preconditioner == "contacts":
-            precond = self._contact_preconditioner(sysd, s, dt)
         y, res, nit, stalled = _lbfgs(fun, y0, self.ftol, self.maxiter, m=self.memory,
                                       fnoise=fnoise, start=start, precond=precond)
         self.niterations += nit
@@ -961,13 +965,16 @@ class ImplicitDynamics(_Scheme):
         once a step of ``2 explicit_below`` would move no point more than
         ``max_displacement/2``."""
         md = self.max_displacement
+        cg = self.gel_speedup
         self.adaptive = True
         self.max_displacement = 0.5 * self.params.shell  # the explicit default
+        self.gel_speedup = self._gel_explicit
         try:
             OverdampedDynamics.step(self)
         finally:
             self.adaptive = False
             self.max_displacement = md
+            self.gel_speedup = cg
         self.nevaluations += 1
         self.nexplicit += 1
         atoms = self.atoms

@@ -236,3 +236,25 @@ def test_preconditioner_argument():
         ImplicitDynamics(atoms, 1.0, preconditioner="lu")
     assert ImplicitDynamics(atoms, 1.0, preconditioner=True).preconditioner == "contacts"
     assert ImplicitDynamics(atoms, 1.0).todict()["preconditioner"] == "contacts"
+
+
+def test_implicit_gel_drag_is_c_and_its_explicit_steps_keep_the_explicit_factor(monkeypatch):
+    from asefilm import OverdampedDynamics
+    atoms = scenes.embedded(seed=0, gel_extent=10.0)
+    explicit = OverdampedDynamics(atoms, 1.0, growth=False, growth_speedup=1e3).gel_speedup
+    dyn = ImplicitDynamics(atoms, 30.0, growth_speedup=1e3, explicit_below=1.0, seed=0)
+    assert dyn.gel_speedup == 1e3  # "auto": the gel's time compressed as the cells'
+    assert dyn._gel_explicit == explicit > 1e5
+    assert ImplicitDynamics(atoms, 30.0, gel_speedup=50.0).gel_speedup == 50.0
+    seen = []
+    step = OverdampedDynamics.step
+
+    def spy(self):
+        seen.append(self.gel_speedup)
+        return step(self)
+
+    monkeypatch.setattr(OverdampedDynamics, "step", spy)
+    dyn._explicit_step()
+    # the explicit step runs at the explicit factor (else the gel limits it to ~1e-4 s)
+    assert seen == [explicit] and dyn.gel_speedup == 1e3
+    assert dyn.last_dt > 1e-2
