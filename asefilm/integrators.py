@@ -493,9 +493,12 @@ class ImplicitDynamics(_Scheme):
         Meant for a fast rearrangement (a daughter snapping round in a
         stiff gel), followed at the explicit limit instead of by implicit
         solves of hundreds of evaluations each.  Default 0 (never): on a
-        16 um G-I box (10 kPa, dt = 30 s, to 8 cells) ``timestep/64`` made
-        the run 2x slower (337 s, 5,783 steps against 171 s, 468), as the explicit
-        steps at the hard core's limit outnumber the solves they replace.
+        16 um G-I box (10 kPa, dt = 30 s, to 8 cells, the former gel drag)
+        ``timestep/64`` made the run 2x slower (337 s, 5,783 steps against
+        171 s, 468), as the explicit steps at the hard core's limit
+        outnumber the solves they replace.  The explicit steps use the
+        explicit schemes' automatic gel drag (``gel_speedup="auto"`` of
+        :class:`~asefilm.dynamics.OverdampedDynamics`).
     gel_speedup : float or "auto"
         The gel's drag factor ``c_gel``.  ``"auto"`` (default) is ``c`` (the
         gel's time compressed by the same factor as the cells'): the implicit
@@ -565,8 +568,8 @@ class ImplicitDynamics(_Scheme):
             # no stability limit: the gel's time compressed as the cells' (see above)
             self.gel_speedup = max(1.0, self.growth_speedup)
         self.ftol = ftol
-        if preconditioner is True:
-            preconditioner = "contacts"
+        if isinstance(preconditioner, (bool, np.bool_)):
+            preconditioner = "contacts" if preconditioner else False
         if preconditioner not in ("contacts", "diagonal", False, None):
             raise ValueError(f"preconditioner must be 'contacts', 'diagonal' or False, got "
                              f"{preconditioner!r}")
