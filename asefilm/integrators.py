@@ -650,7 +650,8 @@ class ImplicitDynamics(_Scheme):
         mperp = xm[irot] - np.einsum("ij,ij->i", xm[irot], u)[:, None] * u
         fnc = np.concatenate([xf[imov].ravel(), mperp.ravel()])
         lever = self._lever()[irot]
-        return dict(imov=imov, irot=irot, nt=nt, A=A, diag=diag if A is None else A.diagonal(),
+        return dict(imov=imov, irot=irot, tpos=tpos, rpos=rpos, nt=nt, A=A,
+                    diag=diag if A is None else A.diagonal(),
                     fnc=fnc, dt=dt,
                     lever=lever)
 
@@ -709,11 +710,7 @@ class ImplicitDynamics(_Scheme):
         """The cells and their 6 unknowns ``(x, theta)`` in the solve (-1: none)."""
         atoms = self.atoms
         cells = np.flatnonzero(atoms.arrays["species"] == CELL)
-        n = len(atoms)
-        tpos = np.full(n, -1)
-        tpos[sysd["imov"]] = np.arange(len(sysd["imov"]))
-        rpos = np.full(n, -1)
-        rpos[sysd["irot"]] = np.arange(len(sysd["irot"]))
+        tpos, rpos = sysd["tpos"], sysd["rpos"]
         dofs = np.empty((len(cells), 6), np.int64)
         dofs[:, :3] = 3 * tpos[cells, None] + np.arange(3)
         rp = rpos[cells]

@@ -27,6 +27,18 @@ from .hertz import hertz_stiffness
 
 
 @njit(**JIT)
+def _rod_jacobian(J, c, sign, a, ex, ey, ez):
+    """Row ``c`` of ``J``: ``sign (e, a x e)``, the gradient of the overlap
+    with respect to ``(x, theta)`` of a rod with lever arm ``a``."""
+    J[c, 0] = sign * ex
+    J[c, 1] = sign * ey
+    J[c, 2] = sign * ez
+    J[c, 3] = sign * (a[1] * ez - a[2] * ey)
+    J[c, 4] = sign * (a[2] * ex - a[0] * ez)
+    J[c, 5] = sign * (a[0] * ey - a[1] * ex)
+
+
+@njit(**JIT)
 def cellcell_jacobians(x, u, h, r, A, B, delta_c, offsets, nbr):
     """Rod-rod contacts of a half list: ``(i, j, k, Ji, Jj)``.
 
@@ -64,18 +76,8 @@ def cellcell_jacobians(x, u, h, r, A, B, delta_c, offsets, nbr):
             ii[c] = i
             jj[c] = j
             kk[c] = hertz_stiffness(delta, A, B, delta_c)
-            Ji[c, 0] = -ex
-            Ji[c, 1] = -ey
-            Ji[c, 2] = -ez
-            Ji[c, 3] = -(a[1] * ez - a[2] * ey)
-            Ji[c, 4] = -(a[2] * ex - a[0] * ez)
-            Ji[c, 5] = -(a[0] * ey - a[1] * ex)
-            Jj[c, 0] = ex
-            Jj[c, 1] = ey
-            Jj[c, 2] = ez
-            Jj[c, 3] = b[1] * ez - b[2] * ey
-            Jj[c, 4] = b[2] * ex - b[0] * ez
-            Jj[c, 5] = b[0] * ey - b[1] * ex
+            _rod_jacobian(Ji, c, -1.0, a, ex, ey, ez)
+            _rod_jacobian(Jj, c, 1.0, b, ex, ey, ez)
             c += 1
     return ii[:c], jj[:c], kk[:c], Ji[:c], Jj[:c]
 
@@ -120,12 +122,7 @@ def cellgel_jacobians(x, u, h, r, xs, rs, E0, Ec, Rc, gamma, offsets, nbr):
             ii[c] = i
             jj[c] = j
             kk[c] = max(k, 0.0)
-            Jr[c, 0] = -ex
-            Jr[c, 1] = -ey
-            Jr[c, 2] = -ez
-            Jr[c, 3] = -(a[1] * ez - a[2] * ey)
-            Jr[c, 4] = -(a[2] * ex - a[0] * ez)
-            Jr[c, 5] = -(a[0] * ey - a[1] * ex)
+            _rod_jacobian(Jr, c, -1.0, a, ex, ey, ez)
             E[c, 0] = ex
             E[c, 1] = ey
             E[c, 2] = ez
