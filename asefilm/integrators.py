@@ -35,6 +35,7 @@ import numpy as np
 
 from .agents import CELL, GEL
 from .dynamics import OverdampedDynamics, SimulationUnstable
+from .gelsolve import gel_gn_terms, outer_coo
 from .kernels.integrate import advance, step_displacements
 from .kernels.integrate import dot as _dot
 from .kernels.integrate import first_loop as _first_loop
@@ -570,8 +571,9 @@ class ImplicitDynamics(_Scheme):
         self.ftol = ftol
         if isinstance(preconditioner, (bool, np.bool_)):
             preconditioner = "contacts" if preconditioner else False
-        if preconditioner not in ("contacts", "diagonal", False, None):
-            raise ValueError(f"preconditioner must be 'contacts', 'diagonal' or False, got "
+        if preconditioner not in ("multigrid", "contacts", "diagonal", False, None):
+            raise ValueError(f"preconditioner must be 'multigrid', 'contacts', 'diagonal' or "
+                             f"False, got "
                              f"{preconditioner!r}")
         self.preconditioner = preconditioner or False
         self._kscale = 1.0 if preconditioner else 0.0
@@ -791,74 +793,111 @@ class ImplicitDynamics(_Scheme):
         rows.append(missing)
         cols.append(missing)
         vals.append(np.ones(len(missing)))
-
-        def outer(terms, k):
-            # sum_c k_c J_c J_c^T for terms given as [(first local unknown, J (M, w)), ...];
-            # a member with first unknown -1 (fixed) is left out
-            for la, Ja in terms:
-                for lb, Jb in terms:
-                    ok = (la >= 0) & (lb >= 0)
-                    if not ok.any():
-                        continue
-                    wa, wb = Ja.shape[1], Jb.shape[1]
-                    ra = la[ok, None] + np.arange(wa)
-                    rb = lb[ok, None] + np.arange(wb)
-                    rows.append(np.repeat(ra, wb, axis=1).ravel())
-                    cols.append(np.tile(rb, (1, wa)).ravel())
-                    vals.append((k[ok, None, None] * Ja[ok, :, None] * Jb[ok, None, :]).ravel())
-
+        # the contacts (cells with cells, gel and substrate) apart
+        crow, ccol, cval = [], [], []
         if "cell_cell" in jac:
             i, j, k, Ji, Jj = jac["cell_cell"]
-            outer([(loc[i], Ji), (loc[j], Jj)], k)
+            outer_coo([(loc[i], Ji), (loc[j], Jj)], k, crow, ccol, cval)
         if "cell_gel" in jac:
             i, j, k, Jr, e = jac["cell_gel"]
-            outer([(loc[i], Jr), (np.where(near[j], loc[j], -1), e)], k)
+            outer_coo([(loc[i], Jr), (np.where(near[j], loc[j], -1), e)], k, crow, ccol, cval)
         terms = getattr(calc, "terms", ())
         if len(gels) and gel is not None:
-            net = self._moving_network(gel)
-            x = atoms.positions
-            bd = net.bonds
-            sel = (near[bd[:, 0]] | near[bd[:, 1]]) if "gel_bonds" in terms else []
-            if np.any(sel):
-                b0, b1 = bd[sel, 0], bd[sel, 1]
-                n = x[b1] - x[b0]
-                n /= np.maximum(np.linalg.norm(n, axis=1), 1e-12)[:, None]
-                outer([(np.where(near[b0], loc[b0], -1), -n),
-                       (np.where(near[b1], loc[b1], -1), n)], net.k_bond[sel])
-            an = net.angles
-            sel = (near[an[:, 0]] | near[an[:, 1]] | near[an[:, 2]]) \
-                if "gel_angles" in terms else []
-            if np.any(sel):
-                ia, iv, ic = an[sel, 0], an[sel, 1], an[sel, 2]
-                uu = x[ia] - x[iv]
-                ww = x[ic] - x[iv]
-                lu = np.maximum(np.linalg.norm(uu, axis=1), 1e-12)
-                lw = np.maximum(np.linalg.norm(ww, axis=1), 1e-12)
-                uu /= lu[:, None]
-                ww /= lw[:, None]
-                cz = np.einsum("ij,ij->i", uu, ww)
-                sz = np.sqrt(np.maximum(1.0 - cz * cz, 1e-6))  # straight angles: bounded
-                ga = (cz[:, None] * uu - ww) / (lu * sz)[:, None]
-                gc = (cz[:, None] * ww - uu) / (lw * sz)[:, None]
-                outer([(np.where(near[ia], loc[ia], -1), ga),
-                       (np.where(near[iv], loc[iv], -1), -(ga + gc)),
-                       (np.where(near[ic], loc[ic], -1), gc)], net.k_angle[sel])
+            gel_gn_terms(self._moving_network(gel), atoms.positions, loc, near, rows, cols, vals,
+                         bonds="gel_bonds" in terms, angles="gel_angles" in terms)
         if "cell_substrate" in terms:
             Hs = self._substrate_hessian(cells)
             ra = 6 * np.arange(nc)[:, None] + np.arange(6)
-            rows.append(np.repeat(ra, 6, axis=1).ravel())
-            cols.append(np.tile(ra, (1, 6)).ravel())
-            vals.append(Hs.ravel())
-        H = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                          shape=(nl, nl))
+            crow.append(np.repeat(ra, 6, axis=1).ravel())
+            ccol.append(np.tile(ra, (1, 6)).ravel())
+            cval.append(Hs.ravel())
+
+        def coo(r, c, v):
+            if not r:
+                return sp.csc_matrix((nl, nl))
+            return sp.csc_matrix((np.concatenate(v), (np.concatenate(r), np.concatenate(c))),
+                                 shape=(nl, nl))
+        C = coo(crow, ccol, cval)
+        H = (coo(rows, cols, vals) + C).tocsc()
         lu = spla.splu(H)
         sl = s[gsel]
         buf = np.zeros(nl)
+        if self.preconditioner == "multigrid" and gel is not None and len(gel.bonds):
+            return self._two_grid(sysd, s, dt, lu, gsel, lsel, C[lsel][:, lsel].tocsr())
 
         def precond(d):
             buf[lsel] = sl * d[gsel]
             z = lu.solve(buf)
             d[gsel] = sl * z[lsel]
+
+        return precond
+
+    def _gel_operator(self, sysd):
+        """The :class:`~asefilm.gelsolve.GelOperator` of the moving gel
+        (cached per moving set and drag)."""
+        from .gelsolve import GelOperator
+        atoms = self.atoms
+        gel = atoms.calc.gel
+        anch = atoms.arrays["anchored"][:gel.n_particles]
+        drag = self.gel_speedup * self.eta_gel
+        c = getattr(self, "_gelop", None)
+        if c is None or c[0] is not gel or c[1] != drag or not np.array_equal(c[2], anch):
+            spheres = np.flatnonzero(~anch)
+            terms = atoms.calc.terms
+            op = GelOperator(self._moving_network(gel), atoms.positions, spheres, drag,
+                             bonds="gel_bonds" in terms, angles="gel_angles" in terms)
+            op.omega = None
+            c = self._gelop = (gel, drag, anch.copy(), op)
+        return c[3]
+
+    def _two_grid(self, sysd, s, dt, lu, gsel, lsel, Cb):
+        """One symmetric two-grid cycle over the solve's unknowns (see
+        :mod:`asefilm.gelsolve`), in the scaled variables: ``d -> s M s d``."""
+        op = self._gel_operator(sysd)
+        tpos = sysd["tpos"]
+        gd = (3 * tpos[op.spheres, None] + np.arange(3)).ravel()
+        G = op.G
+        A = sysd["A"]
+        zdiag = sysd["diag"] / dt
+        nl = lu.shape[0]
+        buf = np.zeros(nl)
+        sg = op.drag / dt
+        binv = np.linalg.inv(op.blocks + sg * np.eye(3))
+        coarse = op.coarse_solver(dt)
+        P, PT = op.P, op.PT
+        jac = 1.0 / (s * s)  # unknowns outside the gel and the block: Jacobi
+
+        def apply_A(z):
+            out = zdiag * z if A is None else (A @ z) / dt
+            out[gd] += G @ z[gd]
+            out[gsel] += Cb @ z[gsel]
+            return out
+
+        def smooth(r):
+            z = jac * r
+            z[gd] = np.einsum("nij,nj->ni", binv, r[gd].reshape(-1, 3)).ravel()
+            buf[lsel] = r[gsel]
+            z[gsel] = lu.solve(buf)[lsel]
+            return z
+
+        if op.omega is None:  # damping: 1/lambda_max(S^-1 A), by power iteration
+            v = np.random.default_rng(0).standard_normal(len(s))
+            lam = 1.0
+            for _ in range(12):
+                w = smooth(apply_A(v))
+                lam = np.linalg.norm(w) / np.linalg.norm(v)
+                v = w / np.linalg.norm(w)
+            op.omega = 0.9 / lam
+        om = op.omega
+
+        def precond(d):
+            r = s * d
+            z = om * smooth(r)
+            rr = r - apply_A(z)
+            z[gd] += P @ coarse.solve(PT @ rr[gd])
+            rr = r - apply_A(z)
+            z += om * smooth(rr)
+            d[:] = s * z
 
         return precond
 
@@ -916,7 +955,7 @@ class ImplicitDynamics(_Scheme):
 
         # at the start of the step, as the scaling s
         precond = None
-        if self.preconditioner == "contacts":
+        if self.preconditioner in ("contacts", "multigrid"):
             precond = self._contact_preconditioner(sysd, s, dt)
         # round-off of the energy sum, a few ulps per agent
         fnoise = 1e-15 * len(self.atoms) * max(abs(E0), 1e-300)

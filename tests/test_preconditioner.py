@@ -231,8 +231,8 @@ def test_contact_and_diagonal_preconditioners_reach_the_same_steps(scene):
 
 def test_preconditioner_argument():
     atoms = pair(1.4)
-    with pytest.raises(ValueError, match=r"^preconditioner must be 'contacts', 'diagonal' or "
-                                         r"False, got 'lu'$"):
+    with pytest.raises(ValueError, match=r"^preconditioner must be 'multigrid', 'contacts', "
+                                         r"'diagonal' or False, got 'lu'$"):
         ImplicitDynamics(atoms, 1.0, preconditioner="lu")
     assert ImplicitDynamics(atoms, 1.0, preconditioner=True).preconditioner == "contacts"
     assert ImplicitDynamics(atoms, 1.0).todict()["preconditioner"] == "contacts"

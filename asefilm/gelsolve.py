@@ -1,0 +1,177 @@
+r"""The gel's elastic operator and a two-grid preconditioner for it.
+
+In a quasi-static step (:class:`asefilm.integrators.ImplicitDynamics`) the
+gel around a biofilm is an elastic body loaded at the cells' surface: its
+drag ``c eta_gel/dt`` is 1e-2..1e-5 of its bond stiffness, so each solve is
+a static elasticity problem over every moving sphere.  Its condition number
+grows like ``(b/h)^2`` (``b`` the moving region, ``h`` the spacing), and a
+diagonal-scaled L-BFGS needs iterations in proportion to ``b/h``.
+
+:class:`GelOperator` holds the Gauss-Newton Hessian of the network's bonds
+(``k_r n n^T``) and angles (``k_zeta grad(zeta) grad(zeta)^T``) over the
+moving spheres (members that are anchored enter as fixed), assembled once per
+moving set at the positions of that moment: the strains of a growing biofilm
+are small, so the operator of a deformed gel differs little, and the L-BFGS
+pairs correct what it misses.  On top of it a coarse space of trilinear
+interpolation from a regular grid of spacing ``H`` (:data:`COARSE_SPACING`
+gel spacings) carries the smooth, long-range part of the response, with the
+Galerkin coarse operator ``P^T (G + D/dt) P`` factorised exactly.
+
+The preconditioner of the solve (:meth:`GelOperator.two_grid`) is one
+symmetric two-grid cycle: a damped block-Jacobi sweep (the cells and the gel
+spheres touching them as one block, inverted exactly; a 3x3 block per other
+sphere), the coarse correction, and the same sweep again.  It is a fixed
+symmetric positive definite operator (the damping ``omega`` keeps the sweep
+convergent: ``omega < 2/lambda_max(S^-1 A)``, estimated by power iteration),
+so it is a valid initial inverse Hessian for L-BFGS.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["GelOperator", "COARSE_SPACING", "gel_gn_terms"]
+
+#: coarse grid spacing in gel spacings (measured, see ImplicitDynamics)
+COARSE_SPACING = 3.0
+
+
+def outer_coo(terms, k, rows, cols, vals):
+    """Append the COO entries of ``sum_c k_c J_c J_c^T``.
+
+    ``terms`` is ``[(first local unknown (M,), J (M, w)), ...]``, one entry per
+    member of the term; a member whose first unknown is -1 (fixed) is left out.
+    """
+    for la, Ja in terms:
+        for lb, Jb in terms:
+            ok = (la >= 0) & (lb >= 0)
+            if not ok.any():
+                continue
+            wa, wb = Ja.shape[1], Jb.shape[1]
+            ra = la[ok, None] + np.arange(wa)
+            rb = lb[ok, None] + np.arange(wb)
+            rows.append(np.repeat(ra, wb, axis=1).ravel())
+            cols.append(np.tile(rb, (1, wa)).ravel())
+            vals.append((k[ok, None, None] * Ja[ok, :, None] * Jb[ok, None, :]).ravel())
+
+
+def gel_gn_terms(net, x, loc, near, rows, cols, vals, *, bonds=True, angles=True):
+    """Gauss-Newton entries of the gel's bonds and angles with a member in ``near``.
+
+    ``loc`` maps a particle to its first local unknown; members outside
+    ``near`` enter as fixed.  Straight angles are bounded (``sin zeta >= 1e-3``).
+    """
+    bd = net.bonds
+    sel = (near[bd[:, 0]] | near[bd[:, 1]]) if bonds and len(bd) else np.zeros(0, bool)
+    if sel.any():
+        b0, b1 = bd[sel, 0], bd[sel, 1]
+        n = x[b1] - x[b0]
+        n /= np.maximum(np.linalg.norm(n, axis=1), 1e-12)[:, None]
+        outer_coo([(np.where(near[b0], loc[b0], -1), -n),
+                   (np.where(near[b1], loc[b1], -1), n)], net.k_bond[sel], rows, cols, vals)
+    an = net.angles
+    sel = (near[an[:, 0]] | near[an[:, 1]] | near[an[:, 2]]) if angles and len(an) \
+        else np.zeros(0, bool)
+    if sel.any():
+        ia, iv, ic = an[sel, 0], an[sel, 1], an[sel, 2]
+        uu = x[ia] - x[iv]
+        ww = x[ic] - x[iv]
+        lu = np.maximum(np.linalg.norm(uu, axis=1), 1e-12)
+        lw = np.maximum(np.linalg.norm(ww, axis=1), 1e-12)
+        uu /= lu[:, None]
+        ww /= lw[:, None]
+        cz = np.einsum("ij,ij->i", uu, ww)
+        sz = np.sqrt(np.maximum(1.0 - cz * cz, 1e-6))
+        ga = (cz[:, None] * uu - ww) / (lu * sz)[:, None]
+        gc = (cz[:, None] * ww - uu) / (lw * sz)[:, None]
+        outer_coo([(np.where(near[ia], loc[ia], -1), ga),
+                   (np.where(near[iv], loc[iv], -1), -(ga + gc)),
+                   (np.where(near[ic], loc[ic], -1), gc)], net.k_angle[sel], rows, cols, vals)
+
+
+class GelOperator:
+    """The moving gel's Gauss-Newton Hessian and its coarse space.
+
+    Parameters
+    ----------
+    net : GelNetwork
+        The network's terms with a moving member.
+    x : (N, 3) array
+        Positions of every agent (um); gel spheres are ``0 .. G-1``.
+    spheres : (ng,) int array
+        The moving gel spheres (atom indices).
+    drag : float, pN s/um
+        Drag per sphere (``c_gel eta_gel``).
+    bonds, angles : bool
+        Whether the calculator evaluates these terms.
+    coarse_spacing : float
+        ``H`` in gel spacings.
+    """
+
+    def __init__(self, net, x, spheres, drag, *, bonds=True, angles=True,
+                 coarse_spacing=COARSE_SPACING):
+        import scipy.sparse as sp
+        self.spheres = np.asarray(spheres, np.int64)
+        ng = len(self.spheres)
+        self.ng = ng
+        self.drag = float(drag)
+        n = max(len(x), net.n_particles)
+        loc = np.full(n, -1)
+        loc[self.spheres] = 3 * np.arange(ng)
+        near = np.zeros(n, bool)
+        near[self.spheres] = True
+        rows, cols, vals = [], [], []
+        gel_gn_terms(net, x, loc, near, rows, cols, vals, bonds=bonds, angles=angles)
+        if rows:
+            G = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows),
+                                                      np.concatenate(cols))),
+                              shape=(3 * ng, 3 * ng))
+        else:
+            G = sp.csr_matrix((3 * ng, 3 * ng))
+        G.sum_duplicates()
+        self.G = G
+        # 3x3 diagonal blocks of the elastic part
+        d = np.arange(3 * ng)
+        blk = np.zeros((ng, 3, 3))
+        for a in range(3):
+            for b in range(3):
+                blk[:, a, b] = np.asarray(G[d[a::3], d[b::3]].diagonal()).ravel()
+        self.blocks = blk
+        # coarse space: trilinear interpolation from a regular grid
+        H = float(coarse_spacing) * net.params.spacing
+        xs = x[self.spheres]
+        lo = xs.min(axis=0) - 1e-9 if ng else np.zeros(3)
+        f = (xs - lo) / H
+        i0 = np.floor(f).astype(np.int64)
+        t = f - i0
+        dims = i0.max(axis=0) + 2 if ng else np.ones(3, np.int64)
+        prow, pcol, pval = [], [], []
+        for cx in (0, 1):
+            for cy in (0, 1):
+                for cz in (0, 1):
+                    w = (np.where(cx, t[:, 0], 1 - t[:, 0]) * np.where(cy, t[:, 1], 1 - t[:, 1])
+                         * np.where(cz, t[:, 2], 1 - t[:, 2]))
+                    node = ((i0[:, 0] + cx) * dims[1] + i0[:, 1] + cy) * dims[2] + i0[:, 2] + cz
+                    prow.append(np.arange(ng))
+                    pcol.append(node)
+                    pval.append(w)
+        Pw = sp.csr_matrix((np.concatenate(pval), (np.concatenate(prow), np.concatenate(pcol))),
+                           shape=(ng, int(np.prod(dims))))
+        Pw.eliminate_zeros()
+        used = np.flatnonzero(np.asarray(abs(Pw).sum(axis=0)).ravel() > 0)
+        Pw = Pw[:, used].tocsr()
+        self.ncoarse = len(used)
+        self.P = sp.kron(Pw, sp.identity(3), format="csr")
+        self.PT = self.P.T.tocsr()
+        self._PGP = (self.PT @ G @ self.P).tocsc()
+        self._PP = (self.PT @ self.P).tocsc()
+        self._coarse = {}
+
+    def coarse_solver(self, dt):
+        """The factorised coarse operator ``P^T (G + drag/dt) P`` (cached per ``dt``)."""
+        import scipy.sparse.linalg as spla
+        lu = self._coarse.get(dt)
+        if lu is None:
+            if len(self._coarse) > 8:
+                self._coarse.clear()
+            lu = self._coarse[dt] = spla.splu((self._PGP + (self.drag / dt) * self._PP).tocsc())
+        return lu

@@ -1,0 +1,114 @@
+"""The gel's elastic operator and the two-grid preconditioner of the implicit solve."""
+import numpy as np
+import pytest
+
+from asefilm import BiofilmCalculator, scenes
+from asefilm.agents import GEL
+from asefilm.gelsolve import GelOperator
+from asefilm.integrators import ImplicitDynamics
+
+
+def gel_only(extent=10.0, seed=0):
+    atoms = scenes.embedded(seed=seed, gel_extent=extent)
+    calc = atoms.calc
+    atoms.calc = BiofilmCalculator(calc.params, gel=calc.gel, terms=("gel_bonds", "gel_angles"))
+    return atoms
+
+
+def test_gel_operator_is_the_hessian_of_the_stress_free_network():
+    """At the prepared, stress-free state every bond sits at its rest length
+    and every angle at its rest angle, so the Gauss-Newton Hessian is the
+    exact one: it equals central differences of the forces."""
+    atoms = gel_only()
+    gel = atoms.calc.gel
+    moving = np.flatnonzero((atoms.arrays["species"] == GEL) & ~atoms.arrays["anchored"])
+    assert 100 < len(moving) < len(gel.positions)  # anchored members enter as fixed
+    op = GelOperator(gel, atoms.positions, moving, drag=1.0)
+    G = op.G.toarray()
+    np.testing.assert_allclose(G, G.T, rtol=0, atol=1e-12 * np.abs(G).max())
+    x0 = atoms.positions.copy()
+    rng = np.random.default_rng(1)
+    cols = rng.choice(3 * len(moving), size=60, replace=False)
+    eps = 1e-5
+    for c in cols:
+        i, a = moving[c // 3], c % 3
+        F = []
+        for sgn in (1.0, -1.0):
+            x = x0.copy()
+            x[i, a] += sgn * eps
+            atoms.positions = x
+            F.append(atoms.get_forces()[moving].ravel())
+        fd = -(F[0] - F[1]) / (2 * eps)
+        # the forces are smooth: O(eps^2) truncation and 1e-16 k x/eps round-off
+        np.testing.assert_allclose(G[:, c], fd, rtol=0, atol=1e-6 * np.abs(G).max())
+
+
+def test_coarse_space_reproduces_linear_displacements():
+    """Trilinear interpolation is exact for affine fields, so the coarse
+    space holds every rigid translation and every uniform strain."""
+    atoms = gel_only(12.0)
+    gel = atoms.calc.gel
+    moving = np.flatnonzero(~atoms.arrays["anchored"][:gel.n_particles])
+    op = GelOperator(gel, atoms.positions, moving, drag=1.0)
+    xs = atoms.positions[moving]
+    # nodal values of u(x) = b + B x: least squares on the spheres (exact if representable)
+    B = np.array([[0.1, -0.3, 0.2], [0.05, 0.4, -0.1], [0.3, 0.0, -0.2]])
+    b = np.array([0.5, -1.0, 2.0])
+    u = (xs @ B.T + b).ravel()
+    coef, *_ = np.linalg.lstsq(op.P.toarray(), u, rcond=None)
+    np.testing.assert_allclose(op.P @ coef, u, atol=1e-10)
+    assert op.ncoarse < len(moving) / 4  # a coarse space, not a copy
+
+
+def scene_at(ncells, preconditioner, **kw):
+    atoms = scenes.embedded(seed=3, gel_extent=10.0, E_gel=1e5, **kw)
+    dyn = ImplicitDynamics(atoms, 30.0, seed=3, ftol=1e-3, growth_speedup=1e3,
+                           preconditioner=preconditioner)
+    dyn.run_until(n_cells=ncells)
+    return atoms, dyn
+
+
+def test_two_grid_is_a_symmetric_positive_definite_operator():
+    """L-BFGS needs its initial inverse Hessian symmetric positive definite:
+    the cycle (smoothing, coarse correction, smoothing) is, with the damping
+    from the power iteration."""
+    atoms, dyn = scene_at(3, "multigrid")
+    dt = dyn.dt
+    sysd = dyn._system(dt, *dyn._noise())
+    s = np.sqrt(sysd["diag"] / dt + dyn._stiffness_diagonal(sysd))
+    jac = atoms.calc.contact_jacobians(atoms)
+    assert len(jac["cell_cell"][0]) and len(jac["cell_gel"][0])  # a test of something
+    precond = dyn._contact_preconditioner(sysd, s, dt)
+    n = len(s)
+    M = np.empty((n, n))
+    for k in range(n):
+        e = np.zeros(n)
+        e[k] = 1.0
+        precond(e)
+        M[:, k] = e
+    np.testing.assert_allclose(M, M.T, rtol=0, atol=1e-9 * np.abs(M).max())
+    assert np.linalg.eigvalsh(0.5 * (M + M.T)).min() > 0
+
+
+def test_multigrid_reaches_the_steps_of_the_contact_block_in_fewer_evaluations():
+    out = {pc: scene_at(3, pc) for pc in ("multigrid", "contacts")}
+    (a1, d1), (a2, d2) = out["multigrid"], out["contacts"]
+    assert d1.get_time() == d2.get_time()
+    # both solve each step to 1e-3 pN against stiffnesses >= 100 pN/um
+    # (as test_preconditioner: ~1e-5 um per step over ~100 steps)
+    np.testing.assert_allclose(a1.positions, a2.positions, atol=2e-3)
+    # the gel's long-range response is what the contact block leaves to L-BFGS
+    assert d1.nevaluations < 0.7 * d2.nevaluations
+
+
+def test_multigrid_operator_follows_the_moving_set():
+    """With a frozen far field the operator covers the moving spheres only and
+    is rebuilt when the active region releases more."""
+    atoms = scenes.embedded(seed=3, gel_extent=16.0, E_gel=1e5, far_field=0.05)
+    dyn = ImplicitDynamics(atoms, 30.0, seed=3, ftol=1e-2, growth_speedup=1e3,
+                           preconditioner="multigrid")
+    dyn.run_until(n_cells=2)
+    op = dyn._gelop[3]
+    moving = np.flatnonzero(~atoms.arrays["anchored"][:atoms.calc.gel.n_particles])
+    np.testing.assert_array_equal(op.spheres, moving)
+    assert len(moving) < atoms.calc.gel.n_particles
