@@ -10,14 +10,17 @@ diagonal-scaled L-BFGS needs iterations in proportion to ``b/h``.
 :class:`GelOperator` holds the Gauss-Newton Hessian of the network's bonds
 (``k_r n n^T``) and angles (``k_zeta grad(zeta) grad(zeta)^T``) over the
 moving spheres (members that are anchored enter as fixed), assembled once per
-moving set at the positions of that moment: the strains of a growing biofilm
+moving set at the positions of that moment (the implicit solve takes the
+bonds only: the angles add 14 % to the modulus but triple the operator's
+entries, and leaving them out cost no evaluations in the measurement quoted
+in :class:`asefilm.integrators.ImplicitDynamics`): the strains of a growing biofilm
 are small, so the operator of a deformed gel differs little, and the L-BFGS
 pairs correct what it misses.  On top of it a coarse space of trilinear
 interpolation from a regular grid of spacing ``H`` (:data:`COARSE_SPACING`
 gel spacings) carries the smooth, long-range part of the response, with the
 Galerkin coarse operator ``P^T (G + D/dt) P`` factorised exactly.
 
-The preconditioner of the solve (:meth:`GelOperator.two_grid`) is one
+The preconditioner of the solve (``ImplicitDynamics(preconditioner="multigrid")``) is one
 symmetric two-grid cycle: a damped block-Jacobi sweep (the cells and the gel
 spheres touching them as one block, inverted exactly; a 3x3 block per other
 sphere), the coarse correction, and the same sweep again.  It is a fixed

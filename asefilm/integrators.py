@@ -416,9 +416,10 @@ class ImplicitDynamics(_Scheme):
     cell in a hard-core contact and a free gel sphere both see a Hessian of
     order one) with, for the cells, the initial inverse Hessian of the
     L-BFGS recursion replaced by the exact inverse of the Gauss-Newton
-    Hessian of their contacts (``preconditioner="contacts"``, see
-    :meth:`_contact_preconditioner`: the collective stiffness of cells
-    squeezed against each other, which a diagonal misses), starting
+    Hessian of their contacts (see :meth:`_contact_preconditioner`: the
+    collective stiffness of cells squeezed against each other, which a
+    diagonal misses) and, for the gel, a two-grid cycle over the moving
+    spheres (``preconditioner="multigrid"``: the gel's elastic response), starting
     from the previous step's velocities times ``dt`` (``predictor=True``;
     from ``dq = 0`` when that does not lower ``Phi``).  Convergence: the residual
     of the step equations, ``r = Z dq/dt - F - f_nc`` per agent, satisfies
@@ -473,15 +474,26 @@ class ImplicitDynamics(_Scheme):
         rather than jumped in one, which can land in another local minimum
         than the continuous dynamics (measured on a growing cluster: 0.024
         um from the explicit path at the default, 0.14-0.18 um with ``R``).
-    preconditioner : {"contacts", "diagonal", False}
-        ``"contacts"`` (default; True means the same): the Jacobi scaling
-        and the cells' contact Hessian above; ``"diagonal"``: the Jacobi
-        scaling alone (by drag and contact stiffness); False: scaled by
-        the drag only.  Measured on a 16 um G-I box (100 kPa, dt = 30 s,
-        ftol 1e-2 pN, far field 0.05, to 8 cells, with the explicit
-        schemes' gel drag): ``"contacts"`` 11,635 evaluations and 164 s
-        against 20,479 and 236 s for ``"diagonal"``, the longest solve 63
-        against 500 evaluations.
+    preconditioner : {"multigrid", "contacts", "diagonal", False}
+        ``"multigrid"`` (default; True means the same): the Jacobi scaling,
+        the cells' contact block (``"contacts"``) and, in gel scenes, one
+        symmetric two-grid cycle over every moving gel sphere
+        (:mod:`asefilm.gelsolve`: the Gauss-Newton operator of the gel's
+        bonds, cached per moving set, a trilinear coarse space of spacing
+        3 gel spacings, damped block-Jacobi smoothing with the contact
+        block as one block): the gel's long-range elastic response, which
+        the contact block leaves to the L-BFGS pairs.  ``"contacts"``: the
+        Jacobi scaling and the contact block alone; ``"diagonal"``: the
+        Jacobi scaling alone (by drag and contact stiffness); False: scaled
+        by the drag only.  Measured (dt = 30 s, ftol 1e-2 pN, c = 1000, far
+        field 0.05, seed 0, each run beside another job on the second core):
+        16 um G-I box in a 100 kPa gel to 8 cells, ``"multigrid"`` 12,434
+        evaluations and 140 s against 45,960 and 342 s for ``"contacts"``
+        (longest solve 95 against 4,952 evaluations); 20x20x8 um G-II box in
+        a 300 Pa gel to 32 cells, 27,474 evaluations and 225 s against 64,774
+        and 373 s.  With the
+        explicit schemes' former gel drag, ``"contacts"`` had taken 11,635
+        evaluations against 20,479 for ``"diagonal"`` on that G-I box.
     predictor : bool
         Start from the previous step's velocities (above; False: from rest).
     explicit_below : float, s
@@ -541,7 +553,7 @@ class ImplicitDynamics(_Scheme):
 
     def __init__(self, atoms, timestep, *, ftol=1e-5, maxiter=500, seed=0, growth=True,
                  growth_speedup=1.0, gel_speedup="auto", noise=True, min_timestep=None,
-                 max_displacement=None, preconditioner="contacts", predictor=True,
+                 max_displacement=None, preconditioner="multigrid", predictor=True,
                  explicit_below=None, memory=LBFGS_MEMORY, trajectory=None):
         ftol = float(ftol)
         if isinstance(memory, bool) or not isinstance(memory, (int, np.integer)) or memory < 1:
@@ -570,7 +582,7 @@ class ImplicitDynamics(_Scheme):
             self.gel_speedup = max(1.0, self.growth_speedup)
         self.ftol = ftol
         if isinstance(preconditioner, (bool, np.bool_)):
-            preconditioner = "contacts" if preconditioner else False
+            preconditioner = "multigrid" if preconditioner else False
         if preconditioner not in ("multigrid", "contacts", "diagonal", False, None):
             raise ValueError(f"preconditioner must be 'multigrid', 'contacts', 'diagonal' or "
                              f"False, got "
@@ -822,7 +834,8 @@ class ImplicitDynamics(_Scheme):
         lu = spla.splu(H)
         sl = s[gsel]
         buf = np.zeros(nl)
-        if self.preconditioner == "multigrid" and gel is not None and len(gel.bonds):
+        if self.preconditioner == "multigrid" and gel is not None and "gel_bonds" in terms \
+                and len(gel.bonds) and self._gel_operator(sysd).ncoarse:
             return self._two_grid(sysd, s, dt, lu, gsel, lsel, C[lsel][:, lsel].tocsr())
 
         def precond(d):
@@ -842,10 +855,14 @@ class ImplicitDynamics(_Scheme):
         drag = self.gel_speedup * self.eta_gel
         c = getattr(self, "_gelop", None)
         if c is None or c[0] is not gel or c[1] != drag or not np.array_equal(c[2], anch):
-            spheres = np.flatnonzero(~anch)
+            spheres = np.flatnonzero(~anch & (sysd["tpos"][:gel.n_particles] >= 0))
             terms = atoms.calc.terms
+            # bonds only: the angles add 14 % to the modulus but triple the
+            # operator's entries (second neighbours); measured on a 16 um G-I
+            # box (100 kPa, to 3 cells) 2,666 evaluations without them against
+            # 2,691 with, and 31 against 45 s
             op = GelOperator(self._moving_network(gel), atoms.positions, spheres, drag,
-                             bonds="gel_bonds" in terms, angles="gel_angles" in terms)
+                             bonds="gel_bonds" in terms, angles=False)
             op.omega = None
             c = self._gelop = (gel, drag, anch.copy(), op)
         return c[3]

@@ -8,22 +8,23 @@ from asefilm.gelsolve import GelOperator
 from asefilm.integrators import ImplicitDynamics
 
 
-def gel_only(extent=10.0, seed=0):
+def gel_only(extent=10.0, seed=0, terms=("gel_bonds", "gel_angles")):
     atoms = scenes.embedded(seed=seed, gel_extent=extent)
     calc = atoms.calc
-    atoms.calc = BiofilmCalculator(calc.params, gel=calc.gel, terms=("gel_bonds", "gel_angles"))
+    atoms.calc = BiofilmCalculator(calc.params, gel=calc.gel, terms=terms)
     return atoms
 
 
-def test_gel_operator_is_the_hessian_of_the_stress_free_network():
+@pytest.mark.parametrize("angles", [True, False])  # the implicit solve takes the bonds only
+def test_gel_operator_is_the_hessian_of_the_stress_free_network(angles):
     """At the prepared, stress-free state every bond sits at its rest length
     and every angle at its rest angle, so the Gauss-Newton Hessian is the
     exact one: it equals central differences of the forces."""
-    atoms = gel_only()
+    atoms = gel_only(terms=("gel_bonds", "gel_angles") if angles else ("gel_bonds",))
     gel = atoms.calc.gel
     moving = np.flatnonzero((atoms.arrays["species"] == GEL) & ~atoms.arrays["anchored"])
     assert 100 < len(moving) < len(gel.positions)  # anchored members enter as fixed
-    op = GelOperator(gel, atoms.positions, moving, drag=1.0)
+    op = GelOperator(gel, atoms.positions, moving, drag=1.0, angles=angles)
     G = op.G.toarray()
     np.testing.assert_allclose(G, G.T, rtol=0, atol=1e-12 * np.abs(G).max())
     x0 = atoms.positions.copy()

@@ -142,7 +142,8 @@ def dense_preconditioner(dyn, sysd, s, dt):
 
 def grown(scene, ncells, **kw):
     atoms = scene(seed=3, **kw)
-    dyn = ImplicitDynamics(atoms, 30.0, seed=3, ftol=1e-2, growth_speedup=1e3)
+    dyn = ImplicitDynamics(atoms, 30.0, seed=3, ftol=1e-2, growth_speedup=1e3,
+                           preconditioner="contacts")
     dyn.run_until(n_cells=ncells)
     return atoms, dyn
 
@@ -234,8 +235,8 @@ def test_preconditioner_argument():
     with pytest.raises(ValueError, match=r"^preconditioner must be 'multigrid', 'contacts', "
                                          r"'diagonal' or False, got 'lu'$"):
         ImplicitDynamics(atoms, 1.0, preconditioner="lu")
-    assert ImplicitDynamics(atoms, 1.0, preconditioner=True).preconditioner == "contacts"
-    assert ImplicitDynamics(atoms, 1.0).todict()["preconditioner"] == "contacts"
+    assert ImplicitDynamics(atoms, 1.0, preconditioner=True).preconditioner == "multigrid"
+    assert ImplicitDynamics(atoms, 1.0).todict()["preconditioner"] == "multigrid"
 
 
 def test_implicit_gel_drag_is_c_and_its_explicit_steps_keep_the_explicit_factor(monkeypatch):
