@@ -168,6 +168,9 @@ class GelOperator:
         self._PGP = (self.PT @ G @ self.P).tocsc()
         self._PP = (self.PT @ self.P).tocsc()
         self._coarse = {}
+        #: damping of the smoothing sweep (set by the solve at its first use,
+        #: ``0.9/lambda_max(S^-1 A)`` by power iteration)
+        self.omega = None
 
     def coarse_solver(self, dt):
         """The factorised coarse operator ``P^T (G + drag/dt) P`` (cached per ``dt``)."""

@@ -863,7 +863,6 @@ class ImplicitDynamics(_Scheme):
             # 2,691 with, and 31 against 45 s
             op = GelOperator(self._moving_network(gel), atoms.positions, spheres, drag,
                              bonds="gel_bonds" in terms, angles=False)
-            op.omega = None
             c = self._gelop = (gel, drag, anch.copy(), op)
         return c[3]
 
