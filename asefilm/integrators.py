@@ -896,7 +896,7 @@ class ImplicitDynamics(_Scheme):
             z[gsel] = lu.solve(buf)[lsel]
             return z
 
-        if op.omega is None:  # damping: 1/lambda_max(S^-1 A), by power iteration
+        if op.omega is None:  # damping 0.9/lambda_max(S^-1 A), by power iteration
             v = np.random.default_rng(0).standard_normal(len(s))
             lam = 1.0
             for _ in range(12):
