@@ -675,6 +675,32 @@ def _pack_units(X, U, Fs, Cs, m, want_virial):
                 Cs[9 * s * W + L] = 0.0
 
 
+@njit(inline="always", **JIT)
+def _slot_term(U, bp, bq, L, rest, kk):
+    """One lane of a pair slot: the arm forces times lengths ``g_p = k s (v -
+    cs u)/sin``, ``g_q = k s (u - cs v)/sin`` (``s = zeta - rest``), a third of
+    the energy, and whether the angle is exactly collinear with ``k != 0``.
+    An angle with a zero arm has the angle 0 and no force."""
+    W = _LANES
+    ux = U[bp + L]
+    uy = U[bp + W + L]
+    uz = U[bp + 2 * W + L]
+    vx = U[bq + L]
+    vy = U[bq + W + L]
+    vz = U[bq + 2 * W + L]
+    ok = (U[bp + 3 * W + L] > 0.0) & (U[bq + 3 * W + L] > 0.0)
+    zeta, cs, isn = _zeta(ux, uy, uz, vx, vy, vz)
+    zeta = zeta if ok else 0.0
+    isn = isn if ok else 1.0
+    s = zeta - rest
+    e3 = (1.0 / 3.0) * (0.5 * kk * s * s)
+    h = kk * s * isn
+    h = h if ok else 0.0
+    return (h * (vx - cs * ux), h * (vy - cs * uy), h * (vz - cs * uz),
+            h * (ux - cs * vx), h * (uy - cs * vy), h * (uz - cs * vz),
+            e3, (isn == 0.0) & (kk != 0.0))
+
+
 @njit(**JIT)
 def _pack_pairs(U, Fs, Acc, RK, pairs, s0, ns):
     """Energies and arm forces of the pair slots of a pack (vectorised over lanes).
@@ -691,7 +717,6 @@ def _pack_pairs(U, Fs, Acc, RK, pairs, s0, ns):
     along the run of slots on ``p``.
     """
     W = _LANES
-    third = 1.0 / 3.0
     ncol = 0
     r = 0
     while r < ns:
@@ -705,30 +730,17 @@ def _pack_pairs(U, Fs, Acc, RK, pairs, s0, ns):
         for rr in range(r, r1):
             bq = 4 * W * pairs[s0 + rr, 1]
             for L in range(W):
-                ux = U[bp + L]
-                uy = U[bp + W + L]
-                uz = U[bp + 2 * W + L]
-                vx = U[bq + L]
-                vy = U[bq + W + L]
-                vz = U[bq + 2 * W + L]
-                ok = (U[bp + 3 * W + L] > 0.0) & (U[bq + 3 * W + L] > 0.0)
-                zeta, cs, isn = _zeta(ux, uy, uz, vx, vy, vz)
-                zeta = zeta if ok else 0.0
-                isn = isn if ok else 1.0
-                s = zeta - RK[rr, 0, L]
-                kk = RK[rr, 1, L]
-                e3 = third * (0.5 * kk * s * s)
-                h = kk * s * isn
-                h = h if ok else 0.0
-                Acc[L] += h * (vx - cs * ux)
-                Acc[W + L] += h * (vy - cs * uy)
-                Acc[2 * W + L] += h * (vz - cs * uz)
+                gpx, gpy, gpz, gqx, gqy, gqz, e3, col = _slot_term(U, bp, bq, L,
+                                                                   RK[rr, 0, L], RK[rr, 1, L])
+                Acc[L] += gpx
+                Acc[W + L] += gpy
+                Acc[2 * W + L] += gpz
                 Acc[3 * W + L] += e3
-                Fs[bq + L] += h * (ux - cs * vx)
-                Fs[bq + W + L] += h * (uy - cs * vy)
-                Fs[bq + 2 * W + L] += h * (uz - cs * vz)
+                Fs[bq + L] += gqx
+                Fs[bq + W + L] += gqy
+                Fs[bq + 2 * W + L] += gqz
                 Fs[bq + 3 * W + L] += e3
-                ncol += (isn == 0.0) & (kk != 0.0)
+                ncol += col
         for L in range(4 * W):
             Fs[bp + L] += Acc[L]
         r = r1
@@ -745,7 +757,6 @@ def _pack_pairs_virial(U, X, Fs, Cs, Acc, RK, pairs, s0, ns):
     (:func:`_pack_scatter` turns them into the centroid shares).
     """
     W = _LANES
-    third = 1.0 / 3.0
     ncol = 0
     r = 0
     while r < ns:
@@ -764,27 +775,8 @@ def _pack_pairs_virial(U, X, Fs, Cs, Acc, RK, pairs, s0, ns):
             xq = 3 * W * q
             cq = 9 * W * q
             for L in range(W):
-                ux = U[bp + L]
-                uy = U[bp + W + L]
-                uz = U[bp + 2 * W + L]
-                vx = U[bq + L]
-                vy = U[bq + W + L]
-                vz = U[bq + 2 * W + L]
-                ok = (U[bp + 3 * W + L] > 0.0) & (U[bq + 3 * W + L] > 0.0)
-                zeta, cs, isn = _zeta(ux, uy, uz, vx, vy, vz)
-                zeta = zeta if ok else 0.0
-                isn = isn if ok else 1.0
-                s = zeta - RK[rr, 0, L]
-                kk = RK[rr, 1, L]
-                e3 = third * (0.5 * kk * s * s)
-                h = kk * s * isn
-                h = h if ok else 0.0
-                gpx = h * (vx - cs * ux)
-                gpy = h * (vy - cs * uy)
-                gpz = h * (vz - cs * uz)
-                gqx = h * (ux - cs * vx)
-                gqy = h * (uy - cs * vy)
-                gqz = h * (uz - cs * vz)
+                gpx, gpy, gpz, gqx, gqy, gqz, e3, col = _slot_term(U, bp, bq, L,
+                                                                   RK[rr, 0, L], RK[rr, 1, L])
                 Acc[L] += gpx
                 Acc[W + L] += gpy
                 Acc[2 * W + L] += gpz
@@ -793,7 +785,7 @@ def _pack_pairs_virial(U, X, Fs, Cs, Acc, RK, pairs, s0, ns):
                 Fs[bq + W + L] += gqy
                 Fs[bq + 2 * W + L] += gqz
                 Fs[bq + 3 * W + L] += e3
-                ncol += (isn == 0.0) & (kk != 0.0)
+                ncol += col
                 ax = X[xp + L]
                 ay = X[xp + W + L]
                 az = X[xp + 2 * W + L]
