@@ -172,12 +172,16 @@ class GelOperator:
         #: ``0.9/lambda_max(S^-1 A)`` by power iteration)
         self.omega = None
 
-    def coarse_solver(self, dt):
-        """The factorised coarse operator ``P^T (G + drag/dt) P`` (cached per ``dt``)."""
+    def at_step(self, dt):
+        """``(coarse, binv)`` for a step ``dt`` (cached per ``dt``): the
+        factorised coarse operator ``P^T (G + drag/dt) P`` and the inverses
+        (ng, 3, 3) of the 3x3 diagonal blocks of ``G + drag/dt``."""
         import scipy.sparse.linalg as spla
-        lu = self._coarse.get(dt)
-        if lu is None:
+        out = self._coarse.get(dt)
+        if out is None:
             if len(self._coarse) > 8:
                 self._coarse.clear()
-            lu = self._coarse[dt] = spla.splu((self._PGP + (self.drag / dt) * self._PP).tocsc())
-        return lu
+            sg = self.drag / dt
+            out = self._coarse[dt] = (spla.splu((self._PGP + sg * self._PP).tocsc()),
+                                      np.linalg.inv(self.blocks + sg * np.eye(3)))
+        return out

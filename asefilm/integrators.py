@@ -832,11 +832,11 @@ class ImplicitDynamics(_Scheme):
         C = coo(crow, ccol, cval)
         H = (coo(rows, cols, vals) + C).tocsc()
         lu = spla.splu(H)
-        sl = s[gsel]
-        buf = np.zeros(nl)
         if self.preconditioner == "multigrid" and gel is not None and "gel_bonds" in terms \
                 and len(gel.bonds) and self._gel_operator(sysd).ncoarse:
             return self._two_grid(sysd, s, dt, lu, gsel, lsel, C[lsel][:, lsel].tocsr())
+        sl = s[gsel]
+        buf = np.zeros(nl)
 
         def precond(d):
             buf[lsel] = sl * d[gsel]
@@ -875,11 +875,8 @@ class ImplicitDynamics(_Scheme):
         G = op.G
         A = sysd["A"]
         zdiag = sysd["diag"] / dt
-        nl = lu.shape[0]
-        buf = np.zeros(nl)
-        sg = op.drag / dt
-        binv = np.linalg.inv(op.blocks + sg * np.eye(3))
-        coarse = op.coarse_solver(dt)
+        buf = np.zeros(lu.shape[0])
+        coarse, binv = op.at_step(dt)
         P, PT = op.P, op.PT
         jac = 1.0 / (s * s)  # unknowns outside the gel and the block: Jacobi
 

@@ -29,6 +29,7 @@ import math
 import numpy as np
 
 from .._numba import JIT, dual, njit, prange
+from .neighbors import counting_sort
 
 
 def term_bounds(nterms: int, nchunks: int) -> np.ndarray:
@@ -495,18 +496,8 @@ def pack_angles(angles):
         for s in range(m):
             slot[varms[s]] = -1
     # the angles of each group
-    gstart = np.zeros(ng + 1, np.int64)
-    for t in range(A):
-        gstart[t_group[t] + 1] += 1
-    for g in range(ng):
-        gstart[g + 1] += gstart[g]
-    gfill = gstart[:-1].copy()
-    g_angles = np.empty(A, np.int64)
-    for c in range(A):
-        t = order[c]
-        g = t_group[t]
-        g_angles[gfill[g]] = t
-        gfill[g] += 1
+    gstart, perm = counting_sort(t_group[order], ng)
+    g_angles = order[perm]
     # packs of groups with about equal angle counts, most angles (then arms)
     # first: arms ordered by degree make the angles of one count mostly the
     # same pairs, so the union of a pack's pairs stays close to each group's

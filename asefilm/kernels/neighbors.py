@@ -68,19 +68,28 @@ def _grid(x, bsize, max_bins):
         by = min(int((x[i, 1] - lo[1]) / bsize), nb[1] - 1)
         bz = min(int((x[i, 2] - lo[2]) / bsize), nb[2] - 1)
         binof[i] = (bx * nb[1] + by) * nb[2] + bz
-    nbt = nb[0] * nb[1] * nb[2]
-    start = np.zeros(nbt + 1, np.int64)
+    start, order = counting_sort(binof, nb[0] * nb[1] * nb[2])
+    return nb, binof, start, order
+
+
+@njit(**JIT)
+def counting_sort(keys, nbuckets):
+    """Stable counting sort of ``keys`` (n,) in ``[0, nbuckets)``: the CSR
+    starts (nbuckets + 1,) of each bucket and the indices of ``keys`` in
+    bucket order (ties in their original order)."""
+    n = keys.shape[0]
+    start = np.zeros(nbuckets + 1, np.int64)
     for i in range(n):
-        start[binof[i] + 1] += 1
-    for b in range(nbt):
+        start[keys[i] + 1] += 1
+    for b in range(nbuckets):
         start[b + 1] += start[b]
     fill = start[:-1].copy()
     order = np.empty(n, np.int64)
     for i in range(n):
-        b = binof[i]
+        b = keys[i]
         order[fill[b]] = i
         fill[b] += 1
-    return nb, binof, start, order
+    return start, order
 
 
 @njit(**JIT)
