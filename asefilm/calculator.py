@@ -1,6 +1,8 @@
 """BiofilmCalculator: the ASE calculator of the biofilm model."""
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 from ase.calculators.calculator import Calculator, all_changes
 
@@ -125,6 +127,9 @@ class BiofilmCalculator(Calculator):
         #: an :class:`asefilm.gel.ActiveRegion` (or any ``fn(dyn, t, dt)``)
         #: that every integrator calls after each step; scenes set it
         self.active_region = None
+        #: an :class:`asefilm.gel.ElasticBoundary` (set by an elastic
+        #: ActiveRegion): the gel beyond it is left out, springs stand in
+        self.gel_boundary = None
         #: counters: force calls, neighbour-list builds (cell-cell and
         #: cell-gel), pairs in the lists, contacts
         self.stats = {"calls": 0, "builds": 0, "cross_builds": 0, "pairs": 0,
@@ -284,6 +289,12 @@ class BiofilmCalculator(Calculator):
             if "gel_angles" in terms and len(g.angles):
                 e, f, w = g.angle_terms(xs, want_virial)
                 add(gels, e, f, None, w)
+            gb = self.gel_boundary
+            if gb is not None and len(gb.index):  # springs in place of the far field
+                e, f = gb.energy_forces(xs)
+                E[gb.index] += e
+                F[gb.index] += f
+                K[gb.index] += gb.k
         if self._gel_k is not None and G:
             K[gels] += self._gel_k
         if "cell_substrate" in terms and nc:
@@ -344,6 +355,25 @@ class BiofilmCalculator(Calculator):
             out["cell_gel"] = (cells[i], gels[j], k, Jr, e)
         return out
 
+    def network_parts(self, anchored):
+        """``{"active", "frozen", ...}``: the network's terms with a member free
+        to move and those among anchored spheres only (cached per anchored
+        mask and :attr:`gel_boundary`).  With an elastic boundary the terms
+        with a member in its exterior are in neither: they are not
+        evaluated, its springs stand in for them."""
+        g = self.gel
+        gb = self.gel_boundary
+        c = self._gel_parts
+        if c is None or c["boundary"] is not gb or not np.array_equal(c["anchored"], anchored):
+            if gb is not None:
+                g = dataclasses.replace(g, **_terms_within(g, ~gb.exterior))
+            active, frozen = g.split(~anchored)
+            c = {"anchored": anchored.copy(), "boundary": gb, "idx": np.flatnonzero(anchored),
+                 "active": active, "frozen": frozen,
+                 "empty": not (len(frozen.bonds) or len(frozen.angles)), "x": None}
+            self._gel_parts = c
+        return c
+
     def _gel_split(self, anchored, xs, net_terms, want_virial):
         """The network terms to evaluate and the cached contribution of the rest.
 
@@ -354,16 +384,9 @@ class BiofilmCalculator(Calculator):
         full evaluation.  Returns ``(network, cached)`` with ``cached`` the
         ``(e, f, None, w)`` to add, or None.
         """
-        g = self.gel
-        if not anchored.any():
-            return g, None
-        c = self._gel_parts
-        if c is None or not np.array_equal(c["anchored"], anchored):
-            active, frozen = g.split(~anchored)
-            idx = np.flatnonzero(anchored)
-            c = {"anchored": anchored.copy(), "idx": idx, "active": active, "frozen": frozen,
-                 "empty": not (len(frozen.bonds) or len(frozen.angles)), "x": None}
-            self._gel_parts = c
+        if not anchored.any() and self.gel_boundary is None:
+            return self.gel, None
+        c = self.network_parts(anchored)
         if c["empty"]:
             return c["active"], None
         xa = xs[c["idx"]]
@@ -391,6 +414,14 @@ def _snapshot(atoms):
         if name in atoms.arrays:
             snap.new_array(name, atoms.arrays[name].copy())
     return snap
+
+
+def _terms_within(g, keep):
+    """Bond and angle arrays of ``g`` with every member in ``keep``."""
+    mb = keep[g.bonds].all(axis=1)
+    ma = keep[g.angles].all(axis=1) if len(g.angles) else np.zeros(0, bool)
+    return dict(bonds=g.bonds[mb], rest_lengths=g.rest_lengths[mb], k_bond=g.k_bond[mb],
+                angles=g.angles[ma], rest_angles=g.rest_angles[ma], k_angle=g.k_angle[ma])
 
 
 def _gel_stiffness(gel) -> np.ndarray:

@@ -61,7 +61,7 @@ from .parameters import ParameterError, RangeChecked, _meta
 __all__ = ["GelParameters", "GelNetwork", "Cylinder", "prepare_gel",
            "biaxial_compression", "bond_stiffness_for", "MODULUS_CALIBRATION",
            "PACKING_FRACTION", "PACKING_STEPS", "ActiveRegion", "confinement_error",
-           "frozen_radius", "POISSON_RATIO"]
+           "frozen_radius", "POISSON_RATIO", "ElasticBoundary", "ELASTIC_BOUNDARY_ERROR"]
 
 #: Poisson's ratio of the prepared network (measured, README calibration table)
 POISSON_RATIO = 0.22
@@ -700,6 +700,16 @@ def _lame_c(nu):
     return (1 + nu) / (2 * (1 - 2 * nu))
 
 
+#: Measured error constant of the elastic far-field boundary
+#: (``ActiveRegion(boundary="elastic")``): the compliance of a loaded cavity
+#: of radius ``a`` with the moving gel cut at ``b`` and the springs of
+#: :class:`ElasticBoundary` in place of the gel beyond is too high by at most
+#: ``ELASTIC_BOUNDARY_ERROR (a/b)^3`` (README, "The far field": a 44 um gel,
+#: a = 3.5 um, isotropic, axisymmetric and shear loads; 0.38 for the worst,
+#: the axisymmetric P2 load, against 2.09 for a fixed surface).
+ELASTIC_BOUNDARY_ERROR = 0.4
+
+
 def confinement_error(a, b, nu=POISSON_RATIO, boundary="fixed"):
     """Relative error of the confinement stiffness of a gel held at radius ``b``.
 
@@ -712,8 +722,12 @@ def confinement_error(a, b, nu=POISSON_RATIO, boundary="fixed"):
     ``c = (1 + nu)/(2 (1 - 2 nu))``: too stiff by ``(1 + c) x`` to first
     order (2.09 ``(a/b)^3`` at ``nu = 0.22``).  With a traction-free surface
     (``boundary="free"``) it is ``4G/a (1 - x)/(1 + x/c)``: too soft by
-    ``(1 + 1/c) x``.  Returns the relative error (a fraction, positive for
-    both).
+    ``(1 + 1/c) x``.  With the springs of :class:`ElasticBoundary` at ``b``
+    (``boundary="elastic"``: the exterior's exact response to the uniform
+    expansion, ``4 G/b`` per unit area) the isotropic error vanishes in the
+    continuum; the measured bound over isotropic and anisotropic loads of
+    the particle gel is ``ELASTIC_BOUNDARY_ERROR x`` (too soft).  Returns the
+    relative error (a fraction, positive for all three).
 
     Parameters
     ----------
@@ -721,7 +735,7 @@ def confinement_error(a, b, nu=POISSON_RATIO, boundary="fixed"):
         Biofilm (cavity) radius and the radius of the held surface, ``0 <= a < b``.
     nu : float
         Poisson's ratio, ``-1 < nu < 0.5``.
-    boundary : {"fixed", "free"}
+    boundary : {"fixed", "free", "elastic"}
     """
     a = float(a)
     b = float(b)
@@ -733,20 +747,88 @@ def confinement_error(a, b, nu=POISSON_RATIO, boundary="fixed"):
         return (1 + c * x) / (1 - x) - 1.0
     if boundary == "free":
         return 1.0 - (1 - x) / (1 + x / c)
-    raise ValueError(f"boundary must be 'fixed' or 'free', got {boundary!r}")
+    if boundary == "elastic":
+        return ELASTIC_BOUNDARY_ERROR * x
+    raise ValueError(f"boundary must be 'fixed', 'free' or 'elastic', got {boundary!r}")
 
 
-def frozen_radius(a, tolerance, nu=POISSON_RATIO):
-    """The smallest ``b`` with ``confinement_error(a, b, nu, "fixed") <= tolerance``.
+def frozen_radius(a, tolerance, nu=POISSON_RATIO, boundary="fixed"):
+    """The smallest ``b`` with ``confinement_error(a, b, nu, boundary) <= tolerance``.
 
-    ``(1 + c x)/(1 - x) = 1 + tol`` gives ``x = tol/(1 + c + tol)``,
-    ``b = a x^(-1/3)``: 3.5 a for 5 %, 2.8 a for 10 %, 4.7 a for 2 % (``nu = 0.22``).
+    Fixed surface: ``(1 + c x)/(1 - x) = 1 + tol`` gives
+    ``x = tol/(1 + c + tol)``, ``b = a x^(-1/3)``: 3.5 a for 5 %, 2.8 a for
+    10 %, 4.7 a for 2 % (``nu = 0.22``).  Elastic boundary:
+    ``b = a (ELASTIC_BOUNDARY_ERROR/tol)^(1/3)``: 2.0 a for 5 %, 2.7 a for 2 %.
     """
     tol = float(tolerance)
     if not (math.isfinite(tol) and tol > 0):
         raise ValueError(f"tolerance must be a positive fraction, got {tolerance!r}")
+    if boundary == "elastic":
+        return float(a) * (ELASTIC_BOUNDARY_ERROR / tol) ** (1.0 / 3.0)
+    if boundary != "fixed":
+        raise ValueError(f"boundary must be 'fixed' or 'elastic', got {boundary!r}")
     c = _lame_c(nu)
     return float(a) * (tol / (1 + c + tol)) ** (-1.0 / 3.0)
+
+
+@dataclass(frozen=True)
+class ElasticBoundary:
+    """Springs that stand in for the gel beyond the moving region.
+
+    The gel outside a sphere of radius ``b`` around a biofilm is an elastic
+    body whose displacement is small and smooth (``~1/r^2``).  Holding it
+    fixed makes the confinement too stiff by ``2.09 (a/b)^3``
+    (:func:`confinement_error`).  Here its terms are left out instead and
+    each moving sphere that was bonded to it carries an isotropic spring
+    ``k_i/2 |x_i - X_i|^2`` to its stress-free position ``X_i``, with
+    ``k_i = (4 G/b) A_i``: ``4 G/b`` is the exterior's exact stiffness per
+    unit area under the uniform expansion ``u = u_b (b/r)^2``
+    (``sigma_rr = -4 G u_b/b``), and ``A_i`` the sphere's share of the cut
+    surface: the stiffness of its cut bonds over the bulk's cut stiffness
+    per unit area (so a surface that runs into the box's own anchors or
+    faces gets springs only where it cuts gel).  The spring
+    acts at the sphere's centre: it adds to the energy, force and stiffness,
+    not to the virial.
+
+    Attributes
+    ----------
+    exterior : (G,) bool
+        Gel spheres whose terms are left out (frozen, not evaluated).
+    index : (nb,) int64
+        Gel spheres carrying a spring.
+    k : (nb,) float64, pN/um
+    rest : (nb, 3) float64, um
+    radius : float, um
+        The mean radius of the springs' spheres (``b``).
+    """
+
+    exterior: np.ndarray
+    index: np.ndarray
+    k: np.ndarray
+    rest: np.ndarray
+    radius: float
+
+    def energy_forces(self, xs):
+        """``(e (nb,), f (nb, 3))`` of the springs at gel positions ``xs`` (G, 3)."""
+        d = xs[self.index] - self.rest
+        e = 0.5 * self.k * np.einsum("ij,ij->i", d, d)
+        return e, -self.k[:, None] * d
+
+
+def _cut_stiffness_per_area(net):
+    """Bond stiffness cut per unit area by a surface through the bulk (pN/um^3):
+    ``(1/V) sum_b k_b l_b / 2`` (a bond of length ``l`` at a random angle
+    crosses a plane with probability ``l/2`` per unit area), over the bonds
+    whose midpoints lie two cut-offs inside the box."""
+    x = net.positions
+    lo = x.min(axis=0) + 2 * net.params.bond_cutoff
+    hi = x.max(axis=0) - 2 * net.params.bond_cutoff
+    if not np.all(hi > lo) or not len(net.bonds):
+        return 0.0
+    mid = 0.5 * (x[net.bonds[:, 0]] + x[net.bonds[:, 1]])
+    inside = np.all((mid >= lo) & (mid <= hi), axis=1)
+    return float(np.sum(net.k_bond[inside] * net.rest_lengths[inside])
+                 / (2.0 * np.prod(hi - lo)))
 
 
 class ActiveRegion:
@@ -775,6 +857,17 @@ class ActiveRegion:
     largest radius reached so far (:attr:`radius`).  Integrators call it
     after accepted steps only, so a retried step is unaffected.
 
+    ``boundary="elastic"`` replaces the fixed surface by the springs of
+    :class:`ElasticBoundary` (set on the calculator as ``gel_boundary``):
+    the terms of the gel beyond ``b`` are left out and the spheres bonded to
+    it are held by springs of the exterior's stiffness, which makes the
+    error ``ELASTIC_BOUNDARY_ERROR (a/b)^3`` (measured) instead of
+    ``2.09 (a/b)^3``, so ``b = 2.0 a`` for 5 % instead of ``3.5 a``: 5.6x
+    fewer moving spheres.  Releasing is then approximate: the spheres of a
+    new shell start displaced by ``u_j (r_j/r)^2``, ``u_j`` the displacement
+    of the nearest sphere of the old surface, and the solve relaxes the
+    rest (a disturbance of the order of the boundary's error).
+
     Parameters
     ----------
     atoms : ase.Atoms
@@ -789,10 +882,12 @@ class ActiveRegion:
         Growth factor of ``b`` between updates (> 1).
     nu : float
         Poisson's ratio (default :data:`POISSON_RATIO`).
+    boundary : {"fixed", "elastic"}
+        The surface at ``b``: held fixed (default) or elastic (above).
     """
 
     def __init__(self, atoms, tolerance=0.05, *, margin=None, centre=None, ratio=1.1,
-                 nu=POISSON_RATIO):
+                 nu=POISSON_RATIO, boundary="fixed"):
         from .agents import CELL
         net = getattr(atoms.calc, "gel", None)
         if net is None:
@@ -806,6 +901,11 @@ class ActiveRegion:
         margin = 4.0 * net.params.spacing if margin is None else float(margin)
         if not (math.isfinite(margin) and margin >= 0):
             raise ValueError(f"margin must be >= 0 um, got {margin!r}")
+        if boundary not in ("fixed", "elastic"):
+            raise ValueError(f"boundary must be 'fixed' or 'elastic', got {boundary!r}")
+        self.boundary = boundary
+        self.calc = atoms.calc
+        self._per_area = None
         G = net.n_particles
         cells = np.flatnonzero(atoms.arrays["species"] == CELL)
         if centre is None:
@@ -842,17 +942,22 @@ class ActiveRegion:
     def required_radius(self, atoms) -> float:
         """``b`` (um) for the current cells, on the grid ``ratio^k``."""
         a = self.biofilm_radius(atoms)
-        b = max(frozen_radius(a, self.tolerance, self.nu), a + self.margin, 1.0)
+        b = max(frozen_radius(a, self.tolerance, self.nu, self.boundary), a + self.margin, 1.0)
         k = math.ceil(math.log(b) / math.log(self.ratio) - 1e-12)
         return self.ratio ** k
 
-    def update(self, atoms) -> bool:
-        """Release the gel within the required radius; True if anything changed."""
+    def update(self, atoms, radius=None) -> bool:
+        """Release the gel within the required radius (at least ``radius`` um,
+        if given); True if anything changed."""
         anch = atoms.arrays["anchored"]
         G = self.n_gel
         if len(anch) < G:
             raise ValueError(f"atoms holds fewer agents ({len(anch)}) than the gel network ({G})")
         b = self.required_radius(atoms)  # >= 1 um, so the first call always passes
+        if radius is not None:
+            if not (math.isfinite(float(radius)) and radius > 0):
+                raise ValueError(f"radius must be a positive number of um, got {radius!r}")
+            b = max(b, float(radius))
         if b <= self.radius:
             return False
         self.radius = b
@@ -866,10 +971,58 @@ class ActiveRegion:
             anch[:G] = new
         else:
             r = release[~keep]
-            changed = bool(anch[r].any())
+            r = r[anch[r]]
+            changed = bool(len(r))
+            if changed and self.boundary == "elastic":
+                self._extrapolate(atoms, r)
             anch[r] = False
+        if self.boundary == "elastic" and (changed or self.nupdates == 0):
+            self.calc.gel_boundary = self._springs(anch[:G])
         self.nupdates += 1
         return changed
+
+    def _extrapolate(self, atoms, new):
+        """Start the spheres ``new`` of a released shell on the far field of the
+        old surface: ``u_j (r_j/r)^2`` from its nearest sphere ``j``."""
+        from scipy.spatial import cKDTree
+        old = getattr(self.calc, "gel_boundary", None)
+        if old is None or not len(old.index):
+            return
+        net = self.calc.gel
+        u = atoms.positions[old.index] - old.rest
+        _, j = cKDTree(old.rest).query(net.positions[new])
+        rj = np.linalg.norm(old.rest[j] - self.centre, axis=1)
+        rn = np.maximum(np.linalg.norm(net.positions[new] - self.centre, axis=1), 1e-9)
+        pos = atoms.positions.copy()
+        pos[new] = net.positions[new] + u[j] * ((rj / rn) ** 2)[:, None]
+        atoms.positions = pos
+
+    def _springs(self, anchored):
+        """The :class:`ElasticBoundary` of the moving set ``~anchored``."""
+        net = self.calc.gel
+        exterior = anchored & ~self.base
+        bd = net.bonds
+        ext = exterior[bd]
+        cut = ext[:, 0] ^ ext[:, 1]
+        inner = np.where(ext[cut, 0], bd[cut, 1], bd[cut, 0])
+        ok = ~anchored[inner]
+        w = np.zeros(net.n_particles)
+        np.add.at(w, inner[ok], net.k_bond[cut][ok])
+        idx = np.flatnonzero(w > 0)
+        if not len(idx):
+            return ElasticBoundary(exterior, idx, np.zeros(0), np.zeros((0, 3)), self.radius)
+        X = net.positions[idx]
+        bs = float(np.sum(w[idx] * np.linalg.norm(X - self.centre, axis=1)) / w[idx].sum())
+        if self._per_area is None:
+            self._per_area = _cut_stiffness_per_area(net)
+        area = w[idx] / self._per_area if self._per_area > 0 else \
+            4.0 * math.pi * bs**2 * w[idx] / w[idx].sum()
+        p = net.params
+        E = (MODULUS_CALIBRATION["modulus_per_kr"] * float(net.k_bond[cut][ok].mean())
+             / p.spacing) if _calibrated_for(p) else p.E_gel
+        shear = E / (2.0 * (1.0 + self.nu))
+        k = 4.0 * shear / bs * area
+        return ElasticBoundary(exterior, idx, k, X.copy(), bs)
 
     def __call__(self, dyn, time=None, dt=None):
         self.ncalls += 1
@@ -882,4 +1035,5 @@ class ActiveRegion:
     def error(self, atoms) -> float:
         """:func:`confinement_error` of the current biofilm radius and ``b``."""
         a = self.biofilm_radius(atoms)
-        return confinement_error(a, self.radius, self.nu) if a < self.radius else float("inf")
+        return (confinement_error(a, self.radius, self.nu, self.boundary)
+                if a < self.radius else float("inf"))

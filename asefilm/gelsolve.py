@@ -108,10 +108,13 @@ class GelOperator:
         Whether the calculator evaluates these terms.
     coarse_spacing : float
         ``H`` in gel spacings.
+    springs : ((nb,) int array, (nb,) float array), optional
+        Isotropic springs ``k_i`` on spheres ``i`` (atom indices, pN/um): the
+        :class:`asefilm.gel.ElasticBoundary`; those not moving are ignored.
     """
 
     def __init__(self, net, x, spheres, drag, *, bonds=True, angles=True,
-                 coarse_spacing=COARSE_SPACING):
+                 coarse_spacing=COARSE_SPACING, springs=None):
         import scipy.sparse as sp
         self.spheres = np.asarray(spheres, np.int64)
         ng = len(self.spheres)
@@ -124,6 +127,13 @@ class GelOperator:
         near[self.spheres] = True
         rows, cols, vals = [], [], []
         gel_gn_terms(net, x, loc, near, rows, cols, vals, bonds=bonds, angles=angles)
+        if springs is not None:
+            si, sk = (np.asarray(v) for v in springs)
+            ok = loc[si] >= 0
+            for a in range(3):
+                rows.append(loc[si[ok]] + a)
+                cols.append(loc[si[ok]] + a)
+                vals.append(np.asarray(sk[ok], float))
         if rows:
             G = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows),
                                                       np.concatenate(cols))),

@@ -853,8 +853,10 @@ class ImplicitDynamics(_Scheme):
         gel = atoms.calc.gel
         anch = atoms.arrays["anchored"][:gel.n_particles]
         drag = self.gel_speedup * self.eta_gel
+        gb = atoms.calc.gel_boundary
         c = getattr(self, "_gelop", None)
-        if c is None or c[0] is not gel or c[1] != drag or not np.array_equal(c[2], anch):
+        if (c is None or c[0] is not gel or c[1] != drag or c[4] is not gb
+                or not np.array_equal(c[2], anch)):
             spheres = np.flatnonzero(~anch & (sysd["tpos"][:gel.n_particles] >= 0))
             terms = atoms.calc.terms
             # bonds only: the angles add 14 % to the modulus but triple the
@@ -862,8 +864,9 @@ class ImplicitDynamics(_Scheme):
             # box (100 kPa, to 3 cells) 2,666 evaluations without them against
             # 2,691 with, and 31 against 45 s
             op = GelOperator(self._moving_network(gel), atoms.positions, spheres, drag,
-                             bonds="gel_bonds" in terms, angles=False)
-            c = self._gelop = (gel, drag, anch.copy(), op)
+                             bonds="gel_bonds" in terms, angles=False,
+                             springs=None if gb is None else (gb.index, gb.k))
+            c = self._gelop = (gel, drag, anch.copy(), op, gb)
         return c[3]
 
     def _two_grid(self, sysd, s, dt, lu, gsel, lsel, Cb):
@@ -915,13 +918,10 @@ class ImplicitDynamics(_Scheme):
         return precond
 
     def _moving_network(self, gel):
-        """The gel's bonds and angles with a member free to move (cached per
-        anchored set: the far field that an ActiveRegion freezes is left out)."""
+        """The gel's bonds and angles with a member free to move (the far field
+        that an ActiveRegion freezes or replaces by springs is left out)."""
         anch = self.atoms.arrays["anchored"][:gel.n_particles]
-        c = getattr(self, "_netcache", None)
-        if c is None or c[0] is not gel or not np.array_equal(c[1], anch):
-            c = self._netcache = (gel, anch.copy(), gel.split(~anch)[0] if anch.any() else gel)
-        return c[2]
+        return self.atoms.calc.network_parts(anch)["active"]
 
     def _substrate_hessian(self, cells, eps=1e-6):
         """Exact 6x6 Hessian blocks (N, 6, 6) of each cell's substrate energy

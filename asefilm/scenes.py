@@ -202,7 +202,7 @@ def _gel_scene(params, gel_params, seed, gel_extent, substrate, soft_cylinder, s
 
 
 def embedded(params: Parameters | None = None, *, seed=0, gel_extent=None, gel_params=None,
-             E_gel=None, skin=0.4, knockout=None, far_field=None):
+             E_gel=None, skin=0.4, knockout=None, far_field=None, far_field_boundary="elastic"):
     """G-I: one founder cell at the centre of a cube of gel.
 
     Terms: ``cell_cell``, ``cell_gel``, ``gel_bonds``, ``gel_angles`` (no
@@ -227,6 +227,12 @@ def embedded(params: Parameters | None = None, *, seed=0, gel_extent=None, gel_p
         grows, with this bound on the confinement-stiffness error (a
         fraction, e.g. 0.05): :class:`asefilm.gel.ActiveRegion`, set as
         ``atoms.calc.active_region``.  None (default): all the gel moves.
+    far_field_boundary : {"elastic", "fixed"}
+        The surface of the moving gel: springs of the exterior's stiffness
+        in place of the gel beyond (``"elastic"``, default: error
+        ``0.4 (a/b)^3``, measured, so the moving region is ``2.0 a`` for 5 %)
+        or held fixed (``2.09 (a/b)^3``, ``3.5 a``); see
+        :class:`asefilm.gel.ActiveRegion`.
 
     Returns
     -------
@@ -234,9 +240,10 @@ def embedded(params: Parameters | None = None, *, seed=0, gel_extent=None, gel_p
         Gel spheres first, then the founder, with its calculator
         (``atoms.calc.gel`` is the network).
     """
+    _check_boundary(far_field_boundary)
     atoms, calc = _gel_scene(params, gel_params, seed, gel_extent, False, None, skin,
                              knockout, E_gel)
-    return _far_field(_finish(atoms, calc, "embedded", seed), far_field)
+    return _far_field(_finish(atoms, calc, "embedded", seed), far_field, far_field_boundary)
 
 
 def sandwiched(params: Parameters | None = None, *, seed=0, gel_extent=None, gel_params=None,
@@ -261,10 +268,15 @@ def sandwiched(params: Parameters | None = None, *, seed=0, gel_extent=None, gel
     """
     atoms, calc = _gel_scene(params, gel_params, seed, gel_extent, True, soft_cylinder, skin,
                              knockout, E_gel)
-    return _far_field(_finish(atoms, calc, "sandwiched", seed), far_field)
+    return _far_field(_finish(atoms, calc, "sandwiched", seed), far_field, "fixed")
 
 
-def _far_field(atoms, tolerance):
+def _check_boundary(boundary):
+    if boundary not in ("elastic", "fixed"):
+        raise ValueError(f"far_field_boundary must be 'elastic' or 'fixed', got {boundary!r}")
+
+
+def _far_field(atoms, tolerance, boundary):
     if tolerance is None:
         return atoms
     from .gel import ActiveRegion
@@ -273,10 +285,11 @@ def _far_field(atoms, tolerance):
     if not (0 < t < 1):
         raise ValueError(f"far_field must be None or a confinement-error bound in (0, 1), "
                          f"got {tolerance!r}")
-    region = ActiveRegion(atoms, t)
+    region = ActiveRegion(atoms, t, boundary=boundary)
     region.update(atoms)
     atoms.calc.active_region = region
     atoms.info["far_field"] = t
+    atoms.info["far_field_boundary"] = boundary
     return atoms
 
 

@@ -13,7 +13,8 @@ from asefilm.integrators import ImplicitDynamics
 
 @pytest.fixture(scope="module")
 def gi():
-    return scenes.embedded(seed=3, gel_extent=14.0, E_gel=1e4, far_field=0.1)
+    return scenes.embedded(seed=3, gel_extent=14.0, E_gel=1e4, far_field=0.1,
+                           far_field_boundary="fixed")
 
 
 def _copy_with_calc(atoms, anchored=None):
@@ -117,7 +118,8 @@ def test_cached_anchored_terms_give_the_full_evaluation(gi):
 
 
 def test_region_releases_as_the_biofilm_grows_and_never_refreezes():
-    atoms = scenes.embedded(seed=2, gel_extent=16.0, E_gel=1e4, far_field=0.2)
+    atoms = scenes.embedded(seed=2, gel_extent=16.0, E_gel=1e4, far_field=0.2,
+                            far_field_boundary="fixed")
     reg = atoms.calc.active_region
     G = atoms.calc.gel.n_particles
     before = atoms.arrays["anchored"][:G].copy()
@@ -135,7 +137,8 @@ def test_region_releases_as_the_biofilm_grows_and_never_refreezes():
 
 
 def test_dynamics_call_the_region_and_forces_stay_exact():
-    atoms = scenes.embedded(seed=4, gel_extent=12.0, E_gel=1e4, far_field=0.2)
+    atoms = scenes.embedded(seed=4, gel_extent=12.0, E_gel=1e4, far_field=0.2,
+                            far_field_boundary="fixed")
     reg = atoms.calc.active_region
     dyn = ImplicitDynamics(atoms, 60.0, seed=4, ftol=1e-2, growth_speedup=1e3)
     dyn.run(8)
@@ -175,3 +178,142 @@ def test_active_region_bad_input():
 def test_lateral_compression_refuses_a_frozen_far_field(gi):
     with pytest.raises(ValueError, match="far_field=None"):
         scenes.LateralCompression(gi, 0.2, 100.0)
+
+
+# ---------------------------------------------------------------- elastic boundary
+def test_elastic_error_law_and_its_radius():
+    for tol in (0.01, 0.05, 0.3):
+        b = frozen_radius(2.0, tol, boundary="elastic")
+        assert confinement_error(2.0, b, boundary="elastic") == pytest.approx(tol, rel=1e-12)
+    assert frozen_radius(1.0, 0.05, boundary="elastic") == pytest.approx(2.0, rel=1e-12)
+    assert frozen_radius(1.0, 0.05, boundary="elastic") < 0.6 * frozen_radius(1.0, 0.05)
+    with pytest.raises(ValueError, match="boundary"):
+        frozen_radius(1.0, 0.05, boundary="free")
+    with pytest.raises(ValueError, match="far_field_boundary"):
+        scenes.embedded(seed=0, gel_extent=10.0, far_field=0.1, far_field_boundary="free")
+    atoms = scenes.embedded(seed=0, gel_extent=10.0)
+    with pytest.raises(ValueError, match="boundary"):
+        ActiveRegion(atoms, 0.1, boundary="soft")
+    with pytest.raises(ValueError, match="radius"):
+        ActiveRegion(atoms, 0.1).update(atoms, radius=-1.0)
+
+
+@pytest.fixture(scope="module")
+def ge():
+    return scenes.embedded(seed=3, gel_extent=18.0, E_gel=1e4, far_field=0.1)
+
+
+def test_elastic_boundary_replaces_the_far_gel_by_springs(ge):
+    """The terms with a member beyond b are not evaluated; each moving sphere
+    bonded to them carries a spring, together 4 G/b per unit area of the
+    cut (the exterior's stiffness under a uniform expansion)."""
+    from asefilm.gel import POISSON_RATIO, ElasticBoundary
+    calc = ge.calc
+    reg = calc.active_region
+    G = calc.gel.n_particles
+    anch = ge.arrays["anchored"][:G]
+    gb = calc.gel_boundary
+    assert isinstance(gb, ElasticBoundary) and reg.boundary == "elastic"
+    np.testing.assert_array_equal(gb.exterior, anch & ~reg.base)
+    active = calc.network_parts(anch)["active"]
+    assert not gb.exterior[active.bonds].any() and not gb.exterior[active.angles].any()
+    assert not anch[gb.index].any()  # springs on moving spheres only
+    bonded = gb.exterior[calc.gel.bonds].any(axis=1) & ~anch[calc.gel.bonds].all(axis=1)
+    assert set(gb.index) == set(calc.gel.bonds[bonded][~anch[calc.gel.bonds[bonded]]])
+    # the cut lies in the bulk: its area (from the cut bonds) is that of the
+    # sphere of radius b, to O(spacing/b)
+    assert reg.radius + calc.gel.params.anchor_width < 9.0
+    area = gb.k.sum() * gb.radius / (4 * 1e4 / (2 * (1 + POISSON_RATIO)))
+    assert area == pytest.approx(4 * np.pi * reg.radius**2, rel=0.1)
+    # energy and forces of the springs through the calculator: central differences
+    rng = np.random.default_rng(5)
+    a = ge.copy()
+    a.calc = calc
+    x0 = a.positions.copy()
+    x0[gb.index] += rng.normal(scale=0.05, size=(len(gb.index), 3))
+    a.positions = x0
+    F = a.get_forces()
+    eps = 1e-5
+    for i in rng.choice(gb.index, 5, replace=False):
+        for c in range(3):
+            e = []
+            for sgn in (1, -1):
+                x = x0.copy()
+                x[i, c] += sgn * eps
+                a.positions = x
+                e.append(a.get_potential_energy())
+            assert -(e[0] - e[1]) / (2 * eps) == pytest.approx(F[i, c], rel=1e-6, abs=1e-7)
+
+
+def test_elastic_operator_is_the_hessian_with_springs(ge):
+    """GelOperator with the springs equals central differences of the
+    calculator's forces at the stress-free state, the boundary's columns included."""
+    from asefilm import BiofilmCalculator
+    from asefilm.gelsolve import GelOperator
+    calc = ge.calc
+    a = ge.copy()
+    a.calc = BiofilmCalculator(calc.params, gel=calc.gel, terms=("gel_bonds", "gel_angles"))
+    a.calc.gel_boundary = gb = calc.gel_boundary
+    G = calc.gel.n_particles
+    anch = a.arrays["anchored"][:G]
+    moving = np.flatnonzero(~anch)
+    op = GelOperator(a.calc.network_parts(anch)["active"], a.positions, moving, drag=1.0,
+                     angles=True, springs=(gb.index, gb.k))
+    H = op.G.toarray()
+    loc = {int(i): 3 * n for n, i in enumerate(moving)}
+    x0 = a.positions.copy()
+    eps = 1e-5
+    for i in list(gb.index[:6]) + list(np.random.default_rng(2).choice(moving, 4)):
+        for c in range(3):
+            F = []
+            for sgn in (1.0, -1.0):
+                x = x0.copy()
+                x[i, c] += sgn * eps
+                a.positions = x
+                F.append(a.get_forces()[moving].ravel())
+            fd = -(F[0] - F[1]) / (2 * eps)
+            np.testing.assert_allclose(H[:, loc[int(i)] + c], fd, rtol=0,
+                                       atol=1e-6 * np.abs(H).max())
+
+
+def _cavity_compliance(boundary, b, extent=26.0):
+    """``f . u`` of a unit radial load on the spheres lining the vacated ball
+    (a = 2.5 um), the moving gel cut at ``b``: the linear response at rest."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+    from asefilm.gelsolve import GelOperator
+    atoms = scenes.embedded(seed=1, gel_extent=extent, E_gel=1e4)
+    calc = atoms.calc
+    G = calc.gel.n_particles
+    reg = ActiveRegion(atoms, 0.9, margin=0.0, centre=np.zeros(3), boundary=boundary)
+    reg.update(atoms, radius=b)
+    anch = atoms.arrays["anchored"][:G]
+    moving = np.flatnonzero(~anch)
+    gb = calc.gel_boundary
+    op = GelOperator(calc.network_parts(anch)["active"], atoms.positions, moving, drag=1.0,
+                     angles=True, springs=None if gb is None else (gb.index, gb.k))
+    x = atoms.positions[moving]
+    r = np.linalg.norm(x, axis=1)
+    f = np.where((r < 2.5 + 0.5 * calc.gel.params.spacing)[:, None], x / r[:, None], 0.0)
+    f -= f.mean(axis=0) * (f != 0).any(axis=1)[:, None]
+    K = op.G + 1e-9 * op.G.diagonal().mean() * sp.identity(op.G.shape[0])
+    d = K.diagonal()
+    u, info = spla.cg(K, f.ravel(), rtol=1e-10, maxiter=20000,
+                      M=spla.LinearOperator(K.shape, matvec=lambda v: v / d))
+    assert info == 0
+    return float(f.ravel() @ u)
+
+
+def test_elastic_boundary_gives_the_infinite_gel_at_twice_the_radius():
+    """A loaded cavity (a = 2.5 um): with the springs at b = 2 a the
+    compliance is that of the gel cut at 4 a with springs, and of the gel
+    held fixed at 4 a corrected by the Lame thick-shell factor, within
+    3 %; held fixed at 2 a it is 20 % too stiff (Lame: 26 %)."""
+    a = 2.5
+    ref = _cavity_compliance("elastic", 4 * a)
+    fixed4 = _cavity_compliance("fixed", 4 * a) * (1 + confinement_error(a, 4 * a))
+    assert fixed4 == pytest.approx(ref, rel=0.03)
+    el2 = _cavity_compliance("elastic", 2 * a)
+    fx2 = _cavity_compliance("fixed", 2 * a)
+    assert el2 == pytest.approx(ref, rel=0.03)
+    assert fx2 < 0.85 * ref

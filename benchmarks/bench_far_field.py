@@ -1,0 +1,138 @@
+"""The far-field boundary: error of a gel cut at ``b`` around a loaded cavity.
+
+A ball of radius ``a`` is vacated in a cube of gel and the spheres lining it
+are loaded (unit radial forces: isotropic; ``P2(cos theta)`` radial forces:
+axisymmetric; ``sin^2 theta sin 2 phi`` radial forces: shear).  The gel
+farther than ``b`` from the centre is held fixed (``boundary="fixed"``) or
+replaced by the springs of :class:`asefilm.gel.ElasticBoundary`
+(``"elastic"``), exactly as :class:`asefilm.gel.ActiveRegion` does in a run,
+and the linear response at rest (the Hessian of the network, bonds and
+angles, :class:`asefilm.gelsolve.GelOperator`) gives the compliance ``f.u``
+of each load.  The reference is the elastic boundary at the largest ``b``;
+the error of each row is its compliance over the reference, minus one, and
+the fitted constant ``C`` of ``error = C (a/b)^3`` from the two largest
+``b`` below the reference is what :data:`asefilm.gel.ELASTIC_BOUNDARY_ERROR`
+rounds up.
+
+Run ``python benchmarks/bench_far_field.py`` (a = 3.5 um in a 44 um cube,
+b/a = 1.5 .. 5, about 5 minutes) or ``--smoke`` (a 20 um cube, seconds).
+Writes ``benchmarks/results/far_field.json`` (``far_field-smoke.json``) and
+prints a table.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import time
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from asefilm import scenes
+from asefilm.gel import ELASTIC_BOUNDARY_ERROR, ActiveRegion, GelParameters, confinement_error
+from asefilm.gelsolve import GelOperator
+
+LOADS = ("isotropic", "axisymmetric", "shear")
+
+
+def loads(x, a, spacing):
+    """(3, n, 3) radial loads on the spheres within ``a + spacing/2``, net force removed."""
+    r = np.linalg.norm(x, axis=1)
+    n = x / r[:, None]
+    lining = r < a + 0.5 * spacing
+    ct = n[:, 2]
+    pats = (np.ones(len(x)), 0.5 * (3 * ct**2 - 1), 2 * n[:, 0] * n[:, 1])
+    out = np.zeros((3,) + x.shape)
+    for k, w in enumerate(pats):
+        f = np.where(lining[:, None], w[:, None] * n, 0.0)
+        f[lining] -= f[lining].mean(axis=0)
+        out[k] = f
+    return out
+
+
+def compliance(atoms, boundary, b, a):
+    """Compliances (3,) of the loads with the moving gel cut at ``b``."""
+    calc = atoms.calc
+    calc.gel_boundary = None
+    calc._gel_parts = None
+    G = calc.gel.n_particles
+    atoms.arrays["anchored"][:G] = calc.gel.anchored
+    reg = ActiveRegion(atoms, 0.9, margin=0.0, centre=np.zeros(3), boundary=boundary)
+    reg.update(atoms, radius=b)
+    anch = atoms.arrays["anchored"][:G]
+    moving = np.flatnonzero(~anch)
+    gb = calc.gel_boundary
+    op = GelOperator(calc.network_parts(anch)["active"], atoms.positions, moving, drag=1.0,
+                     angles=True, springs=None if gb is None else (gb.index, gb.k))
+    # a tiny drag removes the zero modes of spheres left without bonds at the cut
+    K = (op.G + 1e-9 * op.G.diagonal().mean() * sp.identity(op.G.shape[0])).tocsr()
+    d = K.diagonal()
+    M = spla.LinearOperator(K.shape, matvec=lambda v: v / d)
+    out = []
+    for f in loads(atoms.positions[moving], a, calc.gel.params.spacing):
+        u, info = spla.cg(K, f.ravel(), rtol=1e-10, maxiter=50000, M=M)
+        if info != 0:
+            raise RuntimeError(f"CG did not converge (b = {b}, {boundary})")
+        out.append(float(f.ravel() @ u))
+    return np.array(out), len(moving)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--smoke", action="store_true")
+    ap.add_argument("--radius", type=float, default=3.5, help="cavity radius a (um)")
+    ap.add_argument("--extent", type=float, default=44.0, help="gel cube side (um)")
+    ap.add_argument("--ratios", default="1.5,2,2.5,3,4,5", help="b/a, the last the reference")
+    ap.add_argument("--output", default=None)
+    args = ap.parse_args(argv)
+    if args.smoke:
+        args.radius, args.extent, args.ratios = 2.5, 20.0, "2,3"
+    a = args.radius
+    ratios = [float(v) for v in args.ratios.split(",")]
+    atoms = scenes.embedded(seed=0, gel_extent=args.extent, E_gel=1e4,
+                            gel_params=GelParameters(vacate_radius=a))
+    rows = []
+    t0 = time.perf_counter()
+    for q in ratios:
+        for boundary in ("fixed", "elastic"):
+            c, n = compliance(atoms, boundary, q * a, a)
+            rows.append({"b_over_a": q, "boundary": boundary, "moving": n,
+                         **{f"compliance_{k}": float(v) for k, v in zip(LOADS, c)}})
+    ref = rows[-1]
+    for r in rows:
+        for k in LOADS:
+            r[f"error_{k}"] = r[f"compliance_{k}"] / ref[f"compliance_{k}"] - 1.0
+        r["lame_fixed_error"] = -confinement_error(1.0, r["b_over_a"]) / (
+            1 + confinement_error(1.0, r["b_over_a"])) if r["boundary"] == "fixed" else None
+    fit = {}
+    el = [r for r in rows if r["boundary"] == "elastic"][:-1]
+    if len(el) >= 2:
+        r1, r2 = el[-2], el[-1]
+        for k in LOADS:
+            # c(b) = c_inf (1 + C x), x = (a/b)^3, from the two largest b below the reference
+            x1, x2 = r1["b_over_a"] ** -3, r2["b_over_a"] ** -3
+            c1, c2 = r1[f"compliance_{k}"], r2[f"compliance_{k}"]
+            fit[k] = (c1 - c2) / (c2 * x1 - c1 * x2)
+    print(f"{'b/a':>5} {'boundary':>8} {'moving':>7} " + " ".join(f"{k:>13}" for k in LOADS)
+          + f" {'Lame fixed':>11}")
+    for r in rows:
+        lf = "" if r["lame_fixed_error"] is None else f"{100 * r['lame_fixed_error']:10.1f}%"
+        print(f"{r['b_over_a']:5.2f} {r['boundary']:>8} {r['moving']:7d} "
+              + " ".join(f"{100 * r[f'error_{k}']:12.2f}%" for k in LOADS) + f" {lf:>11}")
+    print("fitted C of error = C (a/b)^3, elastic:", {k: round(v, 3) for k, v in fit.items()},
+          f"(ELASTIC_BOUNDARY_ERROR = {ELASTIC_BOUNDARY_ERROR})")
+    out = {"command": "python benchmarks/bench_far_field.py" + (" --smoke" if args.smoke else ""),
+           "a_um": a, "extent_um": args.extent, "rows": rows, "fit_C": fit,
+           "ELASTIC_BOUNDARY_ERROR": ELASTIC_BOUNDARY_ERROR,
+           "wall_s": time.perf_counter() - t0}
+    path = pathlib.Path(args.output or pathlib.Path(__file__).parent / "results" / (
+        "far_field-smoke.json" if args.smoke else "far_field.json"))
+    path.parent.mkdir(exist_ok=True)
+    path.write_text(json.dumps(out, indent=1))
+    print("wrote", path)
+
+
+if __name__ == "__main__":
+    main()
