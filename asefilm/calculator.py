@@ -10,7 +10,8 @@ from . import _numba
 from .agents import CELL, GEL, cell_volumes, validate_agents
 from .kernels.cellcell import cellcell_forces
 from .kernels.integrate import first_invalid
-from .kernels.neighbors import build_half_list, chunk_bounds, max_endpoint_displacement
+from .kernels.neighbors import (build_half_list, chunk_bounds, max_endpoint_displacement,
+                                max_point_displacement)
 from .parameters import Parameters
 
 __all__ = ["BiofilmCalculator", "voigt_from_tensor", "TERMS"]
@@ -180,7 +181,7 @@ class BiofilmCalculator(Calculator):
         xl = self._xl
         if not rebuild and xl is not None and xl["n"] == len(x) and xl["ns"] == len(xs):
             d1 = max_endpoint_displacement(len(x), x, u, h, xl["ref_a"], xl["ref_b"])
-            d2 = float(np.sqrt(((xs - xl["ref_s"]) ** 2).sum(axis=1).max())) if len(xs) else 0.0
+            d2 = max_point_displacement(len(xs), xs, xl["ref_s"]) if len(xs) else 0.0
             if d1 + d2 <= self.skin:
                 return xl
         offsets, nbr = build_cross_list(len(xs), x, u, h, r, xs, rs, self.skin)
@@ -359,15 +360,21 @@ class BiofilmCalculator(Calculator):
         """``{"active", "frozen", ...}``: the network's terms with a member free
         to move and those among anchored spheres only (cached per anchored
         mask and :attr:`gel_boundary`).  With an elastic boundary the terms
-        with a member in its exterior are in neither: they are not
-        evaluated, its springs stand in for them."""
+        with a member in its exterior are in neither (its springs stand in for
+        them), and neither are the constant terms among anchored spheres: only
+        the terms that move are evaluated."""
         g = self.gel
         gb = self.gel_boundary
         c = self._gel_parts
         if c is None or c["boundary"] is not gb or not np.array_equal(c["anchored"], anchored):
             if gb is not None:
+                # the terms among anchored spheres only are constant: with the
+                # far field replaced by springs they are left out with it
                 g = dataclasses.replace(g, **_terms_within(g, ~gb.exterior))
-            active, frozen = g.split(~anchored)
+                active = g.split(~anchored)[0]
+                frozen = active.split(np.ones(g.n_particles, bool))[1]
+            else:
+                active, frozen = g.split(~anchored)
             c = {"anchored": anchored.copy(), "boundary": gb, "idx": np.flatnonzero(anchored),
                  "active": active, "frozen": frozen,
                  "empty": not (len(frozen.bonds) or len(frozen.angles)), "x": None}

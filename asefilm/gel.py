@@ -703,11 +703,12 @@ def _lame_c(nu):
 #: Measured error constant of the elastic far-field boundary
 #: (``ActiveRegion(boundary="elastic")``): the compliance of a loaded cavity
 #: of radius ``a`` with the moving gel cut at ``b`` and the springs of
-#: :class:`ElasticBoundary` in place of the gel beyond is too high by at most
-#: ``ELASTIC_BOUNDARY_ERROR (a/b)^3`` (README, "The far field": a 44 um gel,
-#: a = 3.5 um, isotropic, axisymmetric and shear loads; 0.38 for the worst,
-#: the axisymmetric P2 load, against 2.09 for a fixed surface).
-ELASTIC_BOUNDARY_ERROR = 0.4
+#: :class:`ElasticBoundary` in place of the gel beyond is off by at most
+#: ``ELASTIC_BOUNDARY_ERROR (a/b)^3`` (``python benchmarks/bench_far_field.py``:
+#: a = 3.5 um in a 44 um cube, isotropic, axisymmetric and shear loads,
+#: 1.5 <= b/a <= 4 against b = 5 a; largest error 1.3 % at b = 2 a, fitted
+#: constant 0.21 for the worst load; a fixed surface: 2.09).
+ELASTIC_BOUNDARY_ERROR = 0.25
 
 
 def confinement_error(a, b, nu=POISSON_RATIO, boundary="fixed"):
@@ -726,7 +727,7 @@ def confinement_error(a, b, nu=POISSON_RATIO, boundary="fixed"):
     (``boundary="elastic"``: the exterior's exact response to the uniform
     expansion, ``4 G/b`` per unit area) the isotropic error vanishes in the
     continuum; the measured bound over isotropic and anisotropic loads of
-    the particle gel is ``ELASTIC_BOUNDARY_ERROR x`` (too soft).  Returns the
+    the particle gel is ``ELASTIC_BOUNDARY_ERROR x`` (either sign).  Returns the
     relative error (a fraction, positive for all three).
 
     Parameters
@@ -758,7 +759,9 @@ def frozen_radius(a, tolerance, nu=POISSON_RATIO, boundary="fixed"):
     Fixed surface: ``(1 + c x)/(1 - x) = 1 + tol`` gives
     ``x = tol/(1 + c + tol)``, ``b = a x^(-1/3)``: 3.5 a for 5 %, 2.8 a for
     10 %, 4.7 a for 2 % (``nu = 0.22``).  Elastic boundary:
-    ``b = a (ELASTIC_BOUNDARY_ERROR/tol)^(1/3)``: 2.0 a for 5 %, 2.7 a for 2 %.
+    ``b = a (ELASTIC_BOUNDARY_ERROR/tol)^(1/3)``: 1.7 a for 5 %, 2.3 a for 2 %
+    (below ``a`` for ``tol > 0.25``: :class:`ActiveRegion` keeps at least
+    ``a + margin``).
     """
     tol = float(tolerance)
     if not (math.isfinite(tol) and tol > 0):
@@ -862,8 +865,8 @@ class ActiveRegion:
     the terms of the gel beyond ``b`` are left out and the spheres bonded to
     it are held by springs of the exterior's stiffness, which makes the
     error ``ELASTIC_BOUNDARY_ERROR (a/b)^3`` (measured) instead of
-    ``2.09 (a/b)^3``, so ``b = 2.0 a`` for 5 % instead of ``3.5 a``: 5.6x
-    fewer moving spheres.  Releasing is then approximate: the spheres of a
+    ``2.09 (a/b)^3``, so ``b = 1.7 a`` for 5 % instead of ``3.5 a``: 10x
+    fewer moving spheres (``(3.5^3 - 1)/(1.7^3 - 1)``).  Releasing is then approximate: the spheres of a
     new shell start displaced by ``u_j (r_j/r)^2``, ``u_j`` the displacement
     of the nearest sphere of the old surface, and the solve relaxes the
     rest (a disturbance of the order of the boundary's error).

@@ -695,8 +695,9 @@ class ImplicitDynamics(_Scheme):
         u[irot] = _rotate(u0[irot], qr)
         self._set_state(x, u)
         E = calc.get_property("energy", atoms)
-        F = calc.get_property("forces", atoms)
-        M = calc.get_property("torques", atoms)
+        # one evaluation fills every result: no second and third state check
+        F = calc.results["forces"]
+        M = calc.results["torques"]
         self.nevaluations += 1
         Aq = sysd["diag"] * q if A is None else A @ q
         phi = (E - E0) + 0.5 * _dot(q, Aq) / dt - _dot(sysd["fnc"], q)

@@ -31,8 +31,12 @@ the default ``gel_extent`` of 36 um (``b = 18`` um); 5 % needs ``b >= 3.5 a``,
 2 % ``b >= 4.7 a``.  Each scene takes ``gel_extent`` (um, the side of a
 cube, or ``(Lx, Ly, Lz)``) and ``far_field``, a bound on that error with
 which the gel farther than the bound's ``b`` from the growing biofilm is
-held fixed and not evaluated (:class:`asefilm.gel.ActiveRegion`): the cost
-then follows the biofilm, not the box.
+not evaluated (:class:`asefilm.gel.ActiveRegion`): the cost then follows the
+biofilm, not the box.  In G-I (``far_field_boundary="elastic"``, default) the
+gel beyond ``b`` is replaced by springs of its stiffness
+(:class:`asefilm.gel.ElasticBoundary`, measured error ``0.25 (a/b)^3``, so
+``b = 1.7 a`` for 5 %); in G-II, and with ``far_field_boundary="fixed"``, it
+is held fixed (``b = 3.5 a`` for 5 %).
 """
 from __future__ import annotations
 
@@ -230,7 +234,7 @@ def embedded(params: Parameters | None = None, *, seed=0, gel_extent=None, gel_p
     far_field_boundary : {"elastic", "fixed"}
         The surface of the moving gel: springs of the exterior's stiffness
         in place of the gel beyond (``"elastic"``, default: error
-        ``0.4 (a/b)^3``, measured, so the moving region is ``2.0 a`` for 5 %)
+        ``0.25 (a/b)^3``, measured, so the moving region is ``1.7 a`` for 5 %)
         or held fixed (``2.09 (a/b)^3``, ``3.5 a``); see
         :class:`asefilm.gel.ActiveRegion`.
 

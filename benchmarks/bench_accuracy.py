@@ -99,8 +99,9 @@ SCHEMES = {
               dict(timestep=0.5, growth_speedup=1e3)),
     "heun": (("timestep", "atol", "rtol", "growth_speedup"),
              dict(timestep=30.0, atol=1e-4, rtol=1e-2, growth_speedup=1e3)),
-    "implicit": (("timestep", "ftol", "maxiter", "growth_speedup"),
-                 dict(timestep=15.0, ftol=1e-5, maxiter=500, growth_speedup=1.0)),
+    "implicit": (("timestep", "ftol", "maxiter", "growth_speedup", "max_displacement"),
+                 dict(timestep=15.0, ftol=1e-5, maxiter=500, growth_speedup=1.0,
+                      max_displacement=0.0)),
 }
 #: keys of every scheme, with defaults: ``far_field`` (gel scenes) is the
 #: confinement-error bound of the frozen far field
@@ -187,6 +188,8 @@ def label(s):
         parts.append(f"atol={_g(s['atol'])} rtol={_g(s['rtol'])}")
     else:
         parts.append(f"dt={_g(s['timestep'])} ftol={_g(s['ftol'])}")
+        if s.get("max_displacement"):
+            parts.append(f"md={_g(s['max_displacement'])}")
     if s.get("far_field"):
         parts.append(f"ff={_g(s['far_field'])}")
     if s.get("gel_factor"):
@@ -274,7 +277,8 @@ def make_dynamics(setting, atoms, seed):
         return EulerDynamics(atoms, s["timestep"], **common)
     if s["scheme"] == "heun":
         return HeunDynamics(atoms, s["timestep"], atol=s["atol"], rtol=s["rtol"], **common)
-    return ImplicitDynamics(atoms, s["timestep"], ftol=s["ftol"], maxiter=s["maxiter"], **common)
+    return ImplicitDynamics(atoms, s["timestep"], ftol=s["ftol"], maxiter=s["maxiter"],
+                            max_displacement=s.get("max_displacement") or None, **common)
 
 
 def growth_horizon(scene, seeds, gel_extent, E_gel, target, dt_sample):

@@ -12,7 +12,8 @@ The gel region: ``--gel-extent`` (um, cube side).  Its error on the
 confinement (:func:`asefilm.gel.confinement_error`, about ``2 (a/b)^3`` for
 a biofilm of radius ``a`` in a box of half-side ``b``) is in the table, with
 the final gyration radius.  ``--far-field`` (default 0.05) holds the gel
-beyond the radius of that error bound fixed (:class:`asefilm.gel.ActiveRegion`).
+beyond the radius of that error bound out of the solve (:class:`asefilm.gel.ActiveRegion`;
+``--far-field-boundary``: elastic springs in its place, the default, or held fixed).
 A progress line is printed every
 ``--report`` cells; the run stops at ``--cells`` or after ``--max-wall``
 seconds (then the row says so).  Writes benchmarks/results/scale.json (or
@@ -42,10 +43,10 @@ def peak_rss_mb():
 
 
 def run(cells, gel_extent, E_gel, timestep, ftol, speedup, seed, max_wall, report,
-        far_field=None):
+        far_field=None, boundary="elastic"):
     t0 = time.perf_counter()
     atoms = scenes.embedded(seed=seed, gel_extent=gel_extent, E_gel=E_gel,
-                            far_field=far_field or None)
+                            far_field=far_field or None, far_field_boundary=boundary)
     region = atoms.calc.active_region
     prep = time.perf_counter() - t0
     ngel = int(np.sum(atoms.arrays["species"] == 1))
@@ -87,7 +88,8 @@ def run(cells, gel_extent, E_gel, timestep, ftol, speedup, seed, max_wall, repor
                 growth_time_h=dyn.time / 3600, steps=dyn.nsteps,
                 evaluations=dyn.nevaluations, peak_rss_mb=peak_rss_mb(),
                 gyration_radius_um=rg, boundary_error_estimate=box_err,
-                far_field=far_field or 0.0, far_field_error=ff_err,
+                far_field=far_field or 0.0, far_field_boundary=boundary,
+                far_field_error=ff_err,
                 active_gel=int(np.sum(~atoms.arrays["anchored"][:ngel])),
                 progress=log)
 
@@ -106,16 +108,19 @@ def main(argv=None):
     ap.add_argument("--far-field", type=float, default=0.05,
                     help="confinement-error bound of the frozen far field "
                          "(asefilm.gel.ActiveRegion); 0: all the gel moves")
+    ap.add_argument("--far-field-boundary", choices=("elastic", "fixed"), default="elastic",
+                    help="surface of the moving gel (asefilm.gel.ActiveRegion)")
     ap.add_argument("--smoke", action="store_true", help="2 cells in a 10 um gel (seconds)")
     a = ap.parse_args(argv)
     if a.smoke:
         a.cells, a.gel_extent, a.report, a.max_wall = 2, 10.0, 1, 120.0
     row = run(a.cells, a.gel_extent, a.E_gel, a.timestep, a.ftol, a.growth_speedup, a.seed,
-              a.max_wall, a.report, a.far_field)
+              a.max_wall, a.report, a.far_field, a.far_field_boundary)
     print(f"\nG-I, E_gel = {row['E_gel_Pa']:g} Pa, {row['gel_particles']} gel particles "
           f"({row['gel_extent_um']:g} um box), implicit dt = {row['timestep_s']:g} s, "
           f"ftol = {row['ftol_pN']:g} pN, c = {row['growth_speedup']:g}, "
-          f"far field {row['far_field']:g} ({row['active_gel']} moving at the end), "
+          f"far field {row['far_field']:g} {row['far_field_boundary']} "
+          f"({row['active_gel']} moving at the end), "
           f"threads = {os.environ.get('NUMBA_NUM_THREADS', 'all')}")
     print(f"{'cells':>6s} {'wall s':>9s} {'growth h':>9s} {'steps':>7s} {'evals':>8s} "
           f"{'peak MB':>8s} {'Rg um':>6s} {'box err':>7s}  status")

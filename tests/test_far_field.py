@@ -182,10 +182,10 @@ def test_lateral_compression_refuses_a_frozen_far_field(gi):
 
 # ---------------------------------------------------------------- elastic boundary
 def test_elastic_error_law_and_its_radius():
-    for tol in (0.01, 0.05, 0.3):
+    for tol in (0.01, 0.05, 0.2):
         b = frozen_radius(2.0, tol, boundary="elastic")
         assert confinement_error(2.0, b, boundary="elastic") == pytest.approx(tol, rel=1e-12)
-    assert frozen_radius(1.0, 0.05, boundary="elastic") == pytest.approx(2.0, rel=1e-12)
+    assert frozen_radius(1.0, 0.05, boundary="elastic") == pytest.approx(5 ** (1 / 3), rel=1e-12)
     assert frozen_radius(1.0, 0.05, boundary="elastic") < 0.6 * frozen_radius(1.0, 0.05)
     with pytest.raises(ValueError, match="boundary"):
         frozen_radius(1.0, 0.05, boundary="free")

@@ -246,6 +246,19 @@ def max_endpoint_displacement(x, u, h, ref_a, ref_b):
     return math.sqrt(mx)
 
 
+@dual
+def max_point_displacement(x, ref):
+    """Largest displacement (um) of a point since the reference."""
+    n = x.shape[0]
+    mx = 0.0
+    for i in prange(n):
+        dx = x[i, 0] - ref[i, 0]
+        dy = x[i, 1] - ref[i, 1]
+        dz = x[i, 2] - ref[i, 2]
+        mx = max(mx, dx * dx + dy * dy + dz * dz)
+    return math.sqrt(mx)
+
+
 def chunk_bounds(offsets: np.ndarray, nchunks: int) -> np.ndarray:
     """Split agents into ``nchunks`` ranges holding about equal numbers of pairs."""
     n = len(offsets) - 1
