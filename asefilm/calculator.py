@@ -301,9 +301,13 @@ class BiofilmCalculator(Calculator):
         if "cell_substrate" in terms and nc:
             from .kernels.substrate import cell_substrate_forces
             e, f, t, w, touch = cell_substrate_forces(nc, x, u, h, r, p.E0, p.Sigma0,
-                                                      p.adhesion_width, want_virial)
+                                                      p.adhesion_width, p.Ec, p.Rc,
+                                                      want_virial)
+            xc = x.copy()
+            xc[:, 2] += r - p.Rc  # the core's overlap, for its stiffness bound
             add(cells, e, f, t, w, _substrate_stiffness(x, u, h, r, p.E0, p.Sigma0,
-                                                        p.adhesion_width))
+                                                        p.adhesion_width)
+                + _substrate_stiffness(xc, u, h, r, p.Ec))
         if "gel_substrate" in terms and xs is not None and len(xs):
             from .kernels.substrate import gel_substrate_forces
             e, f, w, touch = gel_substrate_forces(len(xs), xs, rs, p.E1, p.Sigma1, want_virial)

@@ -950,7 +950,7 @@ class ImplicitDynamics(_Scheme):
                     th[:, b - 3] = sgn * eps
                     ub = _rotate(u, th)
                 _, f, t, _, _ = cell_substrate_forces(nc, xb, ub, h, r, p.E0, p.Sigma0,
-                                                      p.adhesion_width, False)
+                                                      p.adhesion_width, p.Ec, p.Rc, False)
                 col.append(np.concatenate([f, t], axis=1))
             H[:, :, b] = -(col[0] - col[1]) / (2 * eps)
         H = 0.5 * (H + H.transpose(0, 2, 1))

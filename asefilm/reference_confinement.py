@@ -155,7 +155,7 @@ def cell_substrate_reference(x, n, L, R, E0, Sigma0, adhesion_width=0.01):
     e = adhesion_width
     if e > 0:
         # the step and its force density, by quadrature split where delta = e
-        cut = [s for s in ((c - e) / b,) if b != 0 and sa < s < sb]
+        cut = [s for s in (((c - e) / b,) if b != 0 else ()) if sa < s < sb]
 
         def Hq(f):
             kw = dict(points=cut or None, limit=200)

@@ -828,8 +828,8 @@ def test_parallel_variants_equal_serial():
     h = rng.uniform(0.2, 1.8, m)
     x = np.column_stack([rng.normal(size=(m, 2)), rng.uniform(0, 2, m)])
     r = np.full(m, R)
-    for k, args in ((S.cell_substrate_forces, (x, u, h, r, E0, SIG, EW, True)),
-                    (S.cell_substrate_forces, (x, u, h, r, E0, SIG, 0.0, True)),
+    for k, args in ((S.cell_substrate_forces, (x, u, h, r, E0, SIG, EW, 3e4, 0.5, True)),
+                    (S.cell_substrate_forces, (x, u, h, r, E0, SIG, 0.0, 0.0, 0.0, True)),
                     (S.substrate_friction_matrices, (x, u, h, r, ETA1)),
                     (S.substrate_friction_matrices, (x, u, h, r, ETA1, EW)),
                     (S.substrate_friction_virial, (x, u, h, r, ETA1, x, u, EW)),
@@ -848,3 +848,88 @@ def test_adhesion_width_defaults_agree():
     sig = inspect.signature(S.friction_matrices)
     assert sig.parameters["adhesion_width"].default == EW
     assert Parameters(adhesion_width=0.0).adhesion_width == 0.0
+
+
+# ---------------------------------------------------------------- hard core
+EC, RC = 3e4, 0.5
+
+
+def core(x, n, L, Ec=EC, Rc=RC, Sigma0=SIG, width=EW):
+    e, f, t, w, touch = S.cell_substrate([x], [n], [L], [R], E0=E0, Sigma0=Sigma0,
+                                         adhesion_width=width, Ec=Ec, Rc=Rc)
+    return e[0], f[0], t[0], w[0], touch[0]
+
+
+CORE_CASES = {
+    "flat_core_in": (0.42, tilt(0.0), 2.0),
+    "tilted_core_partial": (0.55, tilt(0.25), 2.4),
+    "vertical_core_in": (0.35 + 1.0, tilt(math.pi / 2), 2.0),
+    "oblique": (0.6, unit([1.0, 0.5, -0.3]), 3.0),
+}
+
+
+@pytest.mark.parametrize("name", list(CORE_CASES))
+def test_hard_core_finite_differences_and_reference(name):
+    """With the core (Ec, Rc) force and torque are the exact derivatives of
+    the energy, and the core adds the elastic part of eq. (7) with Ec over
+    the core's overlap (the printed integrals at the height shifted by the
+    shell, by quadrature), its virial lever measured from the core's surface."""
+    z, n, L = CORE_CASES[name]
+    x = np.array([0.1, 0.2, z])
+    e, f, t, w, touch = core(x, n, L)
+    assert touch
+    # the core overlaps the plane somewhere on the rod
+    assert z - abs(n[2]) * L / 2 < RC
+    scale = np.abs(f).max() + np.abs(t).max()
+    eps = 1e-6
+    for k in range(3):
+        d = np.zeros(3)
+        d[k] = eps
+        fd = -(core(x + d, n, L)[0] - core(x - d, n, L)[0]) / (2 * eps)
+        assert fd == pytest.approx(f[k], abs=2e-6 * scale)
+        ax = np.eye(3)[k]
+        fdt = -(core(x, rot(ax, eps) @ n, L)[0] - core(x, rot(ax, -eps) @ n, L)[0]) / (2 * eps)
+        assert fdt == pytest.approx(t[k], abs=2e-6 * scale)
+    es, fs, ts, ws = cell_substrate_reference(x, n, L, R, E0, SIG, EW)
+    xc = x + np.array([0.0, 0.0, R - RC])
+    ec, fc, tc, wc = cell_substrate_reference(xc, n, L, R, EC, 0.0, 0.0)
+    assert ec > 0
+    sc = abs(es) + abs(ec) + np.abs(fs).max() + np.abs(fc).max()
+    assert e == pytest.approx(es + ec, abs=1e-9 * sc)
+    np.testing.assert_allclose(f, fs + fc, rtol=0, atol=1e-9 * sc)
+    np.testing.assert_allclose(t, ts + tc, rtol=0, atol=1e-9 * sc)
+    wexp = ws + wc
+    wexp[2, 2] += (R - RC) * fc[2]
+    np.testing.assert_allclose(w, wexp, rtol=0, atol=1e-9 * sc)
+
+
+def test_hard_core_stops_a_pressed_rod_at_the_shell():
+    """A flat rod under a downward load F: eq. (7) alone lets it sink by
+    F/(2 E0 R L), through its shell into the glass; with the core the
+    overlap solves F = 2 R L (E0 d + Ec (d - (R - Rc))), hand-computed."""
+    L, F = 2.0, 500.0
+    shell = R - RC
+
+    def height(Ec):
+        lo, hi = -1.0, R
+        for _ in range(200):  # bisection on the upward force
+            mid = 0.5 * (lo + hi)
+            if core([0, 0, mid], tilt(0.0), L, Ec=Ec, Sigma0=0.0)[1][2] > F:
+                lo = mid
+            else:
+                hi = mid
+        return 0.5 * (lo + hi)
+
+    d_soft = R - height(0.0)
+    assert d_soft == pytest.approx(F / (2 * E0 * R * L), rel=1e-9)
+    assert d_soft > shell                       # through the shell: the core would touch
+    d = R - height(EC)
+    assert d == pytest.approx((F / (2 * R * L) + EC * shell) / (E0 + EC), rel=1e-9)
+    assert shell < d < shell + 0.01
+
+
+def test_hard_core_bad_input():
+    with pytest.raises(ValueError, match="Rc"):
+        core([0, 0, 0.5], tilt(0.0), 2.0, Rc=R)
+    with pytest.raises(ValueError, match="Ec"):
+        core([0, 0, 0.5], tilt(0.0), 2.0, Ec=-1.0)

@@ -423,8 +423,14 @@ def _area_moments(z, nz, h, R, width):
 
 
 @dual
-def cell_substrate_forces(x, u, h, r, E0, Sigma0, width, want_virial):
+def cell_substrate_forces(x, u, h, r, E0, Sigma0, width, Ec, Rc, want_virial):
     """Cell-substrate energies, forces, torques and virials, eq. (7)-(12).
+
+    With ``Ec > 0`` the hard core of radius ``Rc`` adds the elastic part of
+    eq. (7) with ``Ec`` in place of ``E0`` over its own overlap
+    ``delta_c = Rc - (x_z + s n_z) = delta - (R - Rc)`` (the core of the
+    cell-cell law, eq. (1), against the glass; eq. (7) as printed has none,
+    and a rod pressed by the gel sinks into the glass through its shell).
 
     Parameters
     ----------
@@ -439,6 +445,10 @@ def cell_substrate_forces(x, u, h, r, E0, Sigma0, width, want_virial):
     width : float, um
         Adhesion width ``e >= 0`` of the smoothed step ``H_e`` (module
         docstring); 0 is the printed step.
+    Ec : float, Pa
+        Hard-core stiffness (0: no core term).
+    Rc : float, um
+        Hard-core radius.
     want_virial : bool
         Compute the (N, 3, 3) virial (module docstring).
 
@@ -461,6 +471,17 @@ def cell_substrate_forces(x, u, h, r, E0, Sigma0, width, want_virial):
         if not t:
             continue
         touch[i] = True
+        lever = r[i]
+        if Ec > 0.0:  # the core: the same integrals with the overlap shifted by the shell
+            tc, ec, fzc, dEdbc, sfc, dfc = substrate_one(
+                x[i, 2] + (r[i] - Rc), u[i, 2], h[i], r[i], Ec, 0.0, 0.0)
+            if tc:
+                e += ec
+                fz += fzc
+                dEdb += dEdbc
+                sf += sfc
+                # lever of the core's force: -(Rc - delta_c/2) instead of -(R - delta/2)
+                df += dfc + 2.0 * (r[i] - Rc) * fzc
         E[i] = e
         F[i, 2] = fz
         # M = -dE/db (n x z), n x z = (n_y, -n_x, 0)
@@ -469,7 +490,7 @@ def cell_substrate_forces(x, u, h, r, E0, Sigma0, width, want_virial):
         if want_virial:
             for a in range(3):
                 W[i, a, 2] = sf * u[i, a]
-            W[i, 2, 2] += -r[i] * fz + 0.5 * df
+            W[i, 2, 2] += -lever * fz + 0.5 * df
     return E, F, T, W, touch
 
 
@@ -638,11 +659,12 @@ ADHESION_WIDTH = 0.01
 
 
 def cell_substrate(positions, directors, lengths, radii, *, E0, Sigma0,
-                   adhesion_width=ADHESION_WIDTH, want_virial=True):
+                   adhesion_width=ADHESION_WIDTH, Ec=0.0, Rc=0.0, want_virial=True):
     """Validated wrapper of :func:`cell_substrate_forces` (lengths ``L``, not ``L/2``).
 
     ``adhesion_width`` (um) is the width ``e`` of the smoothed step of
-    eq. (10) (module docstring); 0 is the printed step.
+    eq. (10) (module docstring); 0 is the printed step.  ``Ec`` (Pa) and
+    ``Rc`` (um) add the hard core (0, the default: eq. (7) as printed).
 
     Examples
     --------
@@ -656,7 +678,12 @@ def cell_substrate(positions, directors, lengths, radii, *, E0, Sigma0,
     E0 = _positive("E0", E0, "Pa")
     Sigma0 = _positive("Sigma0", Sigma0, "pN/um", allow_zero=True)
     width = _positive("adhesion_width", adhesion_width, "um", allow_zero=True)
-    return cell_substrate_forces(len(x), x, u, h, r, E0, Sigma0, width, bool(want_virial))
+    Ec = _positive("Ec", Ec, "Pa", allow_zero=True)
+    Rc = _positive("Rc", Rc, "um", allow_zero=True)
+    if Ec > 0 and not np.all((0 < Rc) & (Rc < r)):
+        raise ValueError(f"Rc must lie in (0, R) with a hard core (Ec > 0), got Rc = {Rc!r}")
+    return cell_substrate_forces(len(x), x, u, h, r, E0, Sigma0, width, Ec, Rc,
+                                 bool(want_virial))
 
 
 def friction_matrices(positions, directors, lengths, radii, *, eta1,
