@@ -62,7 +62,7 @@ def test_pareto_front_and_recommendation():
 def test_parse_setting_checks_names_and_values():
     s = ba.parse_setting("implicit:timestep=10,ftol=1e-6,growth_speedup=1")
     assert s == dict(scheme="implicit", timestep=10.0, ftol=1e-6, maxiter=500, growth_speedup=1.0,
-                     far_field=0.0, gel_factor=0.0)
+                     max_displacement=0.0, far_field=0.0, gel_factor=0.0)
     assert ba.label(s) == "implicit c=1 dt=10 ftol=1e-06"
     f = ba.parse_setting("implicit:timestep=10,far_field=0.2")
     assert f["far_field"] == 0.2 and ba.label(f).endswith(" ff=0.2")
