@@ -176,10 +176,13 @@ class BiofilmCalculator(Calculator):
         self.stats["pairs"] = int(offsets[-1])
         return nl
 
-    def _cross_neighbors(self, x, u, h, r, xs, rs, rebuild):
+    def _cross_neighbors(self, x, u, h, r, xs, rs, rebuild, subset=None):
+        """The cell-gel list of cells ``x`` and gel spheres ``xs`` (``subset``:
+        the gel indices of ``xs``, kept with the list, which is rebuilt when it changes)."""
         from .kernels.cellgel import build_cross_list
         xl = self._xl
-        if not rebuild and xl is not None and xl["n"] == len(x) and xl["ns"] == len(xs):
+        if (not rebuild and xl is not None and xl["n"] == len(x) and xl["ns"] == len(xs)
+                and xl.get("subset") is subset):
             d1 = max_endpoint_displacement(len(x), x, u, h, xl["ref_a"], xl["ref_b"])
             d2 = max_point_displacement(len(xs), xs, xl["ref_s"]) if len(xs) else 0.0
             if d1 + d2 <= self.skin:
@@ -188,7 +191,7 @@ class BiofilmCalculator(Calculator):
         hu = h[:, None] * u
         xl = {"n": len(x), "ns": len(xs), "offsets": offsets, "nbr": nbr,
               "bounds": chunk_bounds(offsets, _numba.num_threads()),
-              "ref_a": x - hu, "ref_b": x + hu, "ref_s": xs.copy()}
+              "ref_a": x - hu, "ref_b": x + hu, "ref_s": xs.copy(), "subset": subset}
         self._xl = xl
         self.stats["cross_builds"] += 1
         self.stats["cross_pairs"] = int(offsets[-1])
@@ -267,29 +270,39 @@ class BiofilmCalculator(Calculator):
         if any(t in terms for t in _GEL_TERMS):
             xs = np.ascontiguousarray(atoms.positions[gels])
             rs = np.ascontiguousarray(atoms.arrays["radius"][gels])
+        parts = None
+        if G and self.gel_boundary is not None:
+            parts = self.network_parts(atoms.arrays["anchored"][:G])
         if "cell_gel" in terms and nc and len(xs):
             from .kernels.cellgel import cellgel_forces
-            xl = self._cross_neighbors(x, u, h, r, xs, rs, structural)
+            # with an elastic boundary no cell reaches the exterior (b >= a + margin)
+            cg = None if parts is None else parts["contactable"]
+            xsc = xs if cg is None else np.ascontiguousarray(xs[cg])
+            rsc = rs if cg is None else rs[cg]
+            xl = self._cross_neighbors(x, u, h, r, xsc, rsc, structural, cg)
             er, es, fr, fs, tr, wr, ws, ncg, kr, ks = cellgel_forces(
-                max(nc, len(xs)), x, u, h, r, xs, rs, p.E0, p.Ec, p.Rc, p.gamma_cg,
+                max(nc, len(xsc)), x, u, h, r, xsc, rsc, p.E0, p.Ec, p.Rc, p.gamma_cg,
                 xl["offsets"], xl["nbr"], xl["bounds"], want_virial)
             self.stats["gel_contacts"] = int(ncg)
             add(cells, er, fr, tr, wr, kr)
-            add(gels, es, fs, None, ws, ks)
+            add(gels if cg is None else cg, es, fs, None, ws, ks)
         net_terms = [t for t in ("gel_bonds", "gel_angles") if t in terms]
         if G and net_terms:
             from .kernels.gel import bond_forces, term_bounds
             g, frozen = self._gel_split(atoms.arrays["anchored"][:G], xs, net_terms, want_virial)
             if frozen is not None:  # terms among anchored spheres only: constant, cached
                 add(gels, *frozen)
+            loc = self._gel_parts["local"] if g is not self.gel else None
+            xg = xs if loc is None else np.ascontiguousarray(xs[loc])
+            sel = gels if loc is None else loc
             if "gel_bonds" in terms and len(g.bonds):
-                e, f, w = bond_forces(len(g.bonds), xs, g.bonds, g.rest_lengths, g.k_bond,
+                e, f, w = bond_forces(len(g.bonds), xg, g.bonds, g.rest_lengths, g.k_bond,
                                       term_bounds(len(g.bonds), _numba.num_threads()),
                                       want_virial)
-                add(gels, e, f, None, w)
+                add(sel, e, f, None, w)
             if "gel_angles" in terms and len(g.angles):
-                e, f, w = g.angle_terms(xs, want_virial)
-                add(gels, e, f, None, w)
+                e, f, w = g.angle_terms(xg, want_virial)
+                add(sel, e, f, None, w)
             gb = self.gel_boundary
             if gb is not None and len(gb.index):  # springs in place of the far field
                 e, f = gb.energy_forces(xs)
@@ -353,6 +366,8 @@ class BiofilmCalculator(Calculator):
                                                  self._nl["offsets"], self._nl["nbr"])
             out["cell_cell"] = (cells[i], cells[j], k, Ji, Jj)
         if "cell_gel" in self.terms and len(cells) and len(gels) and self._xl is not None:
+            if self._xl.get("subset") is not None:  # the list holds the contactable spheres
+                gels = gels[self._xl["subset"]]
             xs = np.ascontiguousarray(atoms.positions[gels])
             rs = np.ascontiguousarray(atoms.arrays["radius"][gels])
             i, j, k, Jr, e = cellgel_jacobians(x, u, h, r, xs, rs, p.E0, p.Ec, p.Rc, p.gamma_cg,
@@ -381,7 +396,23 @@ class BiofilmCalculator(Calculator):
                 active, frozen = g.split(~anchored)
             c = {"anchored": anchored.copy(), "boundary": gb, "idx": np.flatnonzero(anchored),
                  "active": active, "frozen": frozen,
-                 "empty": not (len(frozen.bonds) or len(frozen.angles)), "x": None}
+                 "empty": not (len(frozen.bonds) or len(frozen.angles)), "x": None,
+                 "local": None, "local_net": active,
+                 "contactable": None if gb is None else np.flatnonzero(~gb.exterior)}
+            if anchored.any():
+                # the active terms on their members only, renumbered: the kernels
+                # then cost what the moving gel costs, not the box
+                members = np.zeros(g.n_particles, bool)
+                members[active.bonds.ravel()] = True
+                members[active.angles.ravel()] = True
+                loc = np.flatnonzero(members)
+                new = np.full(g.n_particles, -1, np.int64)
+                new[loc] = np.arange(len(loc))
+                c["local"] = loc
+                c["local_net"] = dataclasses.replace(
+                    active, positions=g.positions[loc], anchored=g.anchored[loc],
+                    bonds=np.ascontiguousarray(new[active.bonds]),
+                    angles=np.ascontiguousarray(new[active.angles]))
             self._gel_parts = c
         return c
 
@@ -393,13 +424,15 @@ class BiofilmCalculator(Calculator):
         (per anchored mask and anchored positions) and their energies,
         forces and virials added from the cache, so the results equal a
         full evaluation.  Returns ``(network, cached)`` with ``cached`` the
-        ``(e, f, None, w)`` to add, or None.
+        ``(e, f, None, w)`` to add, or None; ``network`` holds the active
+        terms renumbered onto their members (``network_parts(...)["local"]``,
+        the gel indices of its particles; None: all of them, unrenumbered).
         """
         if not anchored.any() and self.gel_boundary is None:
             return self.gel, None
         c = self.network_parts(anchored)
         if c["empty"]:
-            return c["active"], None
+            return c["local_net"], None
         xa = xs[c["idx"]]
         reuse = (c["x"] is not None and c["terms"] == net_terms
                  and (c["virial"] or not want_virial) and np.array_equal(c["x"], xa))
@@ -408,7 +441,7 @@ class BiofilmCalculator(Calculator):
                                     terms=[t[4:] for t in net_terms])
             c.update(x=xa, terms=list(net_terms), virial=want_virial,
                      value=(r["energies"], r["forces"], None, r.get("virials")))
-        return c["active"], c["value"]
+        return c["local_net"], c["value"]
 
     @staticmethod
     def agent_volumes(atoms) -> np.ndarray:

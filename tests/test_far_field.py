@@ -317,3 +317,41 @@ def test_elastic_boundary_gives_the_infinite_gel_at_twice_the_radius():
     fx2 = _cavity_compliance("fixed", 2 * a)
     assert el2 == pytest.approx(ref, rel=0.03)
     assert fx2 < 0.85 * ref
+
+
+def test_elastic_evaluation_equals_the_active_terms_plus_springs(ge):
+    """The calculator evaluates the active terms renumbered onto their members
+    and the cell-gel term on the spheres a cell can reach: the results are those
+    of the active network evaluated in place, plus the springs."""
+    from asefilm import BiofilmCalculator
+    calc = ge.calc
+    gb = calc.gel_boundary
+    G = calc.gel.n_particles
+    a = ge.copy()
+    a.calc = BiofilmCalculator(calc.params, gel=calc.gel, terms=("gel_bonds", "gel_angles"))
+    a.calc.gel_boundary = gb
+    anch = a.arrays["anchored"][:G]
+    rng = np.random.default_rng(11)
+    a.positions[:G] += rng.normal(scale=0.03, size=(G, 3)) * ~anch[:, None]
+    F = a.get_forces()[:G]
+    parts = a.calc.network_parts(anch)
+    assert len(parts["local"]) < 0.8 * G  # the exterior is not evaluated
+    ref = parts["active"].compute(np.ascontiguousarray(a.positions[:G]))
+    Fr = ref["forces"].copy()
+    Fr[gb.index] += gb.energy_forces(a.positions[:G])[1]
+    np.testing.assert_allclose(F, Fr, rtol=0, atol=1e-10 * np.abs(Fr).max())
+    # the cell-gel list holds the contactable spheres; the Jacobians map them back
+    full = ge.copy()
+    full.calc = calc
+    cell = np.flatnonzero(full.arrays["species"] == CELL)[0]
+    full.positions[cell] += 0.9 * full.arrays["director"][cell]  # into the gel
+    full.get_forces()
+    jac = calc.contact_jacobians(full)
+    gi_ = jac["cell_gel"][1]
+    assert len(gi_) and np.all(ge.arrays["species"][gi_] == GEL)
+    assert not gb.exterior[gi_].any()
+    # the same contacts as a list over every sphere
+    allc = full.copy()
+    allc.calc = BiofilmCalculator(calc.params, gel=calc.gel, terms=calc.terms)
+    allc.get_forces()
+    assert sorted(allc.calc.contact_jacobians(allc)["cell_gel"][1]) == sorted(gi_)
