@@ -473,7 +473,11 @@ class ImplicitDynamics(_Scheme):
         under confinement) is then followed over several shorter steps
         rather than jumped in one, which can land in another local minimum
         than the continuous dynamics (measured on a growing cluster: 0.024
-        um from the explicit path at the default, 0.14-0.18 um with ``R``).
+        um from the explicit path at the default, 0.14-0.18 um with ``R``;
+        on a 10 um G-I box, 2 seeds to 6 cells, ``max_displacement`` = 0.8
+        and 1.6 um saved 20-28 % of the wall time but put S, p and tau_eq
+        27-165 % off, the default 0.4, 0.17 and 0.53 %:
+        ``benchmarks/results/accuracy-maxdisp.json``).
     preconditioner : {"multigrid", "contacts", "diagonal", False}
         ``"multigrid"`` (default; True means the same): the Jacobi scaling,
         the cells' contact block (``"contacts"``) and, in gel scenes, one
