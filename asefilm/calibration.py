@@ -48,7 +48,8 @@ import numpy as np
 from .gel import MODULUS_CALIBRATION, GelNetwork, GelParameters, prepare_gel
 
 __all__ = ["minimize_network", "uniaxial_test", "fit_isotropic", "measure_modulus",
-           "measure_modulus_per_kr", "cavity_test", "lame_cavity_displacement"]
+           "measure_modulus_per_kr", "cavity_test", "lame_cavity_displacement",
+           "far_field_compliance", "FAR_FIELD_LOADS"]
 
 
 def minimize_network(network: GelNetwork, x0, fixed_mask, *, external=None,
@@ -337,6 +338,64 @@ def cavity_test(params: GelParameters | None = None, *, a=2.5, b=12.5, seed=0,
     return {"r": rb, "u": ub, "u_lame": ul, "u_infinite": ui, "rel_error": ub / ul - 1.0,
             "D": D, "n_particles": net.n_particles, "info": info, "E": E, "nu": nu,
             "a": a, "b": b}
+
+
+#: the loads of :func:`far_field_compliance`: radial forces on the cavity's
+#: lining with the weights 1, ``P2(cos theta)`` and ``sin^2 theta sin 2 phi``
+FAR_FIELD_LOADS = ("isotropic", "axisymmetric", "shear")
+
+
+def far_field_compliance(atoms, boundary, b, a, loads=FAR_FIELD_LOADS):
+    """Compliances ``f . u`` of loads on a cavity with the moving gel cut at ``b``.
+
+    ``atoms`` is a G-I scene (:func:`asefilm.scenes.embedded`) whose vacated
+    ball of radius ``a`` (um) is centred on the origin.  The gel farther
+    than ``b`` is held fixed (``boundary="fixed"``) or replaced by the
+    springs of :class:`asefilm.gel.ElasticBoundary` (``"elastic"``), exactly
+    as :class:`asefilm.gel.ActiveRegion` does in a run; the linear response
+    at rest is that of the network's Hessian (bonds and angles,
+    :class:`asefilm.gelsolve.GelOperator`, exact at the stress-free state),
+    solved by conjugate gradients to 1e-10.  The loads are radial unit
+    forces on the spheres within ``a + spacing/2`` weighted by
+    :data:`FAR_FIELD_LOADS`, net force removed.  Resets the scene's anchored
+    mask and boundary first.  Returns ``(compliances (len(loads),), moving spheres)``.
+    """
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
+    from .gel import ActiveRegion
+    from .gelsolve import GelOperator
+    calc = atoms.calc
+    calc.gel_boundary = None
+    calc._gel_parts = None
+    G = calc.gel.n_particles
+    atoms.arrays["anchored"][:G] = calc.gel.anchored
+    reg = ActiveRegion(atoms, 0.9, margin=0.0, centre=np.zeros(3), boundary=boundary)
+    reg.update(atoms, radius=b)
+    anch = atoms.arrays["anchored"][:G]
+    moving = np.flatnonzero(~anch)
+    gb = calc.gel_boundary
+    op = GelOperator(calc.network_parts(anch)["active"], atoms.positions, moving, drag=1.0,
+                     angles=True, springs=None if gb is None else (gb.index, gb.k))
+    # a tiny drag removes the zero modes of spheres left without bonds at the cut
+    K = (op.G + 1e-9 * op.G.diagonal().mean() * sp.identity(op.G.shape[0])).tocsr()
+    d = K.diagonal()
+    M = spla.LinearOperator(K.shape, matvec=lambda v: v / d)
+    x = atoms.positions[moving]
+    r = np.linalg.norm(x, axis=1)
+    n = x / r[:, None]
+    lining = r < a + 0.5 * calc.gel.params.spacing
+    weights = {"isotropic": np.ones(len(x)), "axisymmetric": 0.5 * (3 * n[:, 2] ** 2 - 1),
+               "shear": 2 * n[:, 0] * n[:, 1]}
+    out = []
+    for name in loads:
+        f = np.where(lining[:, None], weights[name][:, None] * n, 0.0)
+        f[lining] -= f[lining].mean(axis=0)
+        u, info = spla.cg(K, f.ravel(), rtol=1e-10, maxiter=50000, M=M)
+        if info != 0:
+            raise RuntimeError(f"conjugate gradients did not converge (b = {b}, {boundary})")
+        out.append(float(f.ravel() @ u))
+    return np.array(out), len(moving)
 
 
 def _subnetwork(net: GelNetwork, keep) -> GelNetwork:

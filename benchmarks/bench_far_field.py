@@ -6,9 +6,8 @@ axisymmetric; ``sin^2 theta sin 2 phi`` radial forces: shear).  The gel
 farther than ``b`` from the centre is held fixed (``boundary="fixed"``) or
 replaced by the springs of :class:`asefilm.gel.ElasticBoundary`
 (``"elastic"``), exactly as :class:`asefilm.gel.ActiveRegion` does in a run,
-and the linear response at rest (the Hessian of the network, bonds and
-angles, :class:`asefilm.gelsolve.GelOperator`) gives the compliance ``f.u``
-of each load.  The reference is the elastic boundary at the largest ``b``;
+and the linear response at rest gives the compliance ``f.u`` of each load
+(:func:`asefilm.calibration.far_field_compliance`).  The reference is the elastic boundary at the largest ``b``;
 the error of each row is its compliance over the reference, minus one, and
 the fitted constant ``C`` of ``error = C (a/b)^3`` from the two largest
 ``b`` below the reference is what :data:`asefilm.gel.ELASTIC_BOUNDARY_ERROR`
@@ -26,58 +25,10 @@ import json
 import pathlib
 import time
 
-import numpy as np
-import scipy.sparse as sp
-import scipy.sparse.linalg as spla
-
 from asefilm import scenes
-from asefilm.gel import ELASTIC_BOUNDARY_ERROR, ActiveRegion, GelParameters, confinement_error
-from asefilm.gelsolve import GelOperator
-
-LOADS = ("isotropic", "axisymmetric", "shear")
-
-
-def loads(x, a, spacing):
-    """(3, n, 3) radial loads on the spheres within ``a + spacing/2``, net force removed."""
-    r = np.linalg.norm(x, axis=1)
-    n = x / r[:, None]
-    lining = r < a + 0.5 * spacing
-    ct = n[:, 2]
-    pats = (np.ones(len(x)), 0.5 * (3 * ct**2 - 1), 2 * n[:, 0] * n[:, 1])
-    out = np.zeros((3,) + x.shape)
-    for k, w in enumerate(pats):
-        f = np.where(lining[:, None], w[:, None] * n, 0.0)
-        f[lining] -= f[lining].mean(axis=0)
-        out[k] = f
-    return out
-
-
-def compliance(atoms, boundary, b, a):
-    """Compliances (3,) of the loads with the moving gel cut at ``b``."""
-    calc = atoms.calc
-    calc.gel_boundary = None
-    calc._gel_parts = None
-    G = calc.gel.n_particles
-    atoms.arrays["anchored"][:G] = calc.gel.anchored
-    reg = ActiveRegion(atoms, 0.9, margin=0.0, centre=np.zeros(3), boundary=boundary)
-    reg.update(atoms, radius=b)
-    anch = atoms.arrays["anchored"][:G]
-    moving = np.flatnonzero(~anch)
-    gb = calc.gel_boundary
-    op = GelOperator(calc.network_parts(anch)["active"], atoms.positions, moving, drag=1.0,
-                     angles=True, springs=None if gb is None else (gb.index, gb.k))
-    # a tiny drag removes the zero modes of spheres left without bonds at the cut
-    K = (op.G + 1e-9 * op.G.diagonal().mean() * sp.identity(op.G.shape[0])).tocsr()
-    d = K.diagonal()
-    M = spla.LinearOperator(K.shape, matvec=lambda v: v / d)
-    out = []
-    for f in loads(atoms.positions[moving], a, calc.gel.params.spacing):
-        u, info = spla.cg(K, f.ravel(), rtol=1e-10, maxiter=50000, M=M)
-        if info != 0:
-            raise RuntimeError(f"CG did not converge (b = {b}, {boundary})")
-        out.append(float(f.ravel() @ u))
-    return np.array(out), len(moving)
-
+from asefilm.calibration import FAR_FIELD_LOADS as LOADS
+from asefilm.calibration import far_field_compliance as compliance
+from asefilm.gel import ELASTIC_BOUNDARY_ERROR, GelParameters, confinement_error
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])

@@ -279,29 +279,9 @@ def test_elastic_operator_is_the_hessian_with_springs(ge):
 def _cavity_compliance(boundary, b, extent=26.0):
     """``f . u`` of a unit radial load on the spheres lining the vacated ball
     (a = 2.5 um), the moving gel cut at ``b``: the linear response at rest."""
-    import scipy.sparse as sp
-    import scipy.sparse.linalg as spla
-    from asefilm.gelsolve import GelOperator
+    from asefilm.calibration import far_field_compliance
     atoms = scenes.embedded(seed=1, gel_extent=extent, E_gel=1e4)
-    calc = atoms.calc
-    G = calc.gel.n_particles
-    reg = ActiveRegion(atoms, 0.9, margin=0.0, centre=np.zeros(3), boundary=boundary)
-    reg.update(atoms, radius=b)
-    anch = atoms.arrays["anchored"][:G]
-    moving = np.flatnonzero(~anch)
-    gb = calc.gel_boundary
-    op = GelOperator(calc.network_parts(anch)["active"], atoms.positions, moving, drag=1.0,
-                     angles=True, springs=None if gb is None else (gb.index, gb.k))
-    x = atoms.positions[moving]
-    r = np.linalg.norm(x, axis=1)
-    f = np.where((r < 2.5 + 0.5 * calc.gel.params.spacing)[:, None], x / r[:, None], 0.0)
-    f -= f.mean(axis=0) * (f != 0).any(axis=1)[:, None]
-    K = op.G + 1e-9 * op.G.diagonal().mean() * sp.identity(op.G.shape[0])
-    d = K.diagonal()
-    u, info = spla.cg(K, f.ravel(), rtol=1e-10, maxiter=20000,
-                      M=spla.LinearOperator(K.shape, matvec=lambda v: v / d))
-    assert info == 0
-    return float(f.ravel() @ u)
+    return float(far_field_compliance(atoms, boundary, b, 2.5, loads=("isotropic",))[0][0])
 
 
 def test_elastic_boundary_gives_the_infinite_gel_at_twice_the_radius():
