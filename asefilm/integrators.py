@@ -454,7 +454,15 @@ class ImplicitDynamics(_Scheme):
     ftol : float, pN
         Convergence threshold on the residual force (above).
     maxiter : int
-        L-BFGS iterations per solve.
+        L-BFGS iterations per solve; a solve not converged by then is retried
+        at half the step.  Default 500, for relaxations at tight ``ftol``
+        along shallow minima.  In growth runs a solve that needs more than
+        80 iterations is one the halving resolves, so the examples and the
+        scale benchmark take 80 (measured, dt = 30 s, ftol 1e-2 pN, c = 1000,
+        far field 0.05: a 20 um G-I box at 10 kPa to 10 cells took 654 steps
+        with 500, 150 and 80 and 52,428, 29,819 and 25,182 evaluations, 40
+        took 732 steps; a 30 um box at 100 kPa to 13 cells 814, 814 and 815
+        steps with 48,806, 36,922 and 33,727 evaluations, 427, 340 and 276 s).
     memory : int
         L-BFGS pairs kept (default :data:`LBFGS_MEMORY` = 40).  The solve is
         stiff in a few collective modes of the cells in contact, which ten

@@ -43,14 +43,15 @@ def peak_rss_mb():
 
 
 def run(cells, gel_extent, E_gel, timestep, ftol, speedup, seed, max_wall, report,
-        far_field=None, boundary="elastic"):
+        far_field=None, boundary="elastic", maxiter=80):
     t0 = time.perf_counter()
     atoms = scenes.embedded(seed=seed, gel_extent=gel_extent, E_gel=E_gel,
                             far_field=far_field or None, far_field_boundary=boundary)
     region = atoms.calc.active_region
     prep = time.perf_counter() - t0
     ngel = int(np.sum(atoms.arrays["species"] == 1))
-    dyn = ImplicitDynamics(atoms, timestep, seed=seed, ftol=ftol, growth_speedup=speedup)
+    dyn = ImplicitDynamics(atoms, timestep, seed=seed, ftol=ftol, growth_speedup=speedup,
+                           maxiter=maxiter)
     log = []
     next_report = [report]
 
@@ -84,7 +85,8 @@ def run(cells, gel_extent, E_gel, timestep, ftol, speedup, seed, max_wall, repor
     ff_err = region.error(atoms) if region is not None else 0.0
     return dict(cells_target=cells, cells=dyn.n_cells, status=status, gel_particles=ngel,
                 gel_extent_um=gel_extent, E_gel_Pa=E_gel, timestep_s=timestep, ftol_pN=ftol,
-                growth_speedup=speedup, seed=seed, prepare_s=prep, wall_s=wall,
+                growth_speedup=speedup, maxiter=maxiter, seed=seed, prepare_s=prep,
+                wall_s=wall,
                 growth_time_h=dyn.time / 3600, steps=dyn.nsteps,
                 evaluations=dyn.nevaluations, peak_rss_mb=peak_rss_mb(),
                 gyration_radius_um=rg, boundary_error_estimate=box_err,
@@ -108,6 +110,8 @@ def main(argv=None):
     ap.add_argument("--far-field", type=float, default=0.05,
                     help="confinement-error bound of the frozen far field "
                          "(asefilm.gel.ActiveRegion); 0: all the gel moves")
+    ap.add_argument("--maxiter", type=int, default=80,
+                    help="L-BFGS iterations before a solve is retried at half the step")
     ap.add_argument("--far-field-boundary", choices=("elastic", "fixed"), default="elastic",
                     help="surface of the moving gel (asefilm.gel.ActiveRegion)")
     ap.add_argument("--smoke", action="store_true", help="2 cells in a 10 um gel (seconds)")
@@ -115,7 +119,7 @@ def main(argv=None):
     if a.smoke:
         a.cells, a.gel_extent, a.report, a.max_wall = 2, 10.0, 1, 120.0
     row = run(a.cells, a.gel_extent, a.E_gel, a.timestep, a.ftol, a.growth_speedup, a.seed,
-              a.max_wall, a.report, a.far_field, a.far_field_boundary)
+              a.max_wall, a.report, a.far_field, a.far_field_boundary, a.maxiter)
     print(f"\nG-I, E_gel = {row['E_gel_Pa']:g} Pa, {row['gel_particles']} gel particles "
           f"({row['gel_extent_um']:g} um box), implicit dt = {row['timestep_s']:g} s, "
           f"ftol = {row['ftol_pN']:g} pN, c = {row['growth_speedup']:g}, "

@@ -25,10 +25,14 @@ def parser(description, cells=60, gel_extent=16.0, speedup=1e3):
                     help="step (implicit) or largest step (adaptive), s")
     ap.add_argument("--ftol", type=float, default=1e-2,
                     help="residual force of an implicit solve (pN)")
+    ap.add_argument("--maxiter", type=int, default=80,
+                    help="implicit: L-BFGS iterations before a solve is retried at half the "
+                         "step (README: the same steps as 500 with half the evaluations)")
     ap.add_argument("--far-field", type=float, default=0.05,
-                    help="gel scenes: confinement-error bound of the frozen far field "
-                         "(asefilm.gel.ActiveRegion; gel beyond its radius is held fixed "
-                         "and not evaluated); 0: all the gel moves")
+                    help="gel scenes: confinement-error bound of the far field "
+                         "(asefilm.gel.ActiveRegion; the gel beyond its radius is not "
+                         "evaluated: springs stand in for it in G-I, it is held fixed in "
+                         "G-II); 0: all the gel moves")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--interval", type=int, default=None,
                     help="steps between frames (default: 10 implicit, 400 adaptive)")
@@ -46,7 +50,7 @@ def grow(atoms, name, args, callbacks=()):
         scheme = "implicit"
     if scheme == "implicit":
         dyn = ImplicitDynamics(atoms, args.timestep, seed=args.seed, ftol=args.ftol,
-                               growth_speedup=args.growth_speedup)
+                               maxiter=args.maxiter, growth_speedup=args.growth_speedup)
     else:
         dyn = OverdampedDynamics(atoms, args.timestep, seed=args.seed,
                                  growth_speedup=args.growth_speedup)
