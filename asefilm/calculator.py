@@ -423,7 +423,9 @@ class BiofilmCalculator(Calculator):
         the anchored spheres stay where they are: they are evaluated once
         (per anchored mask and anchored positions) and their energies,
         forces and virials added from the cache, so the results equal a
-        full evaluation.  Returns ``(network, cached)`` with ``cached`` the
+        full evaluation (with an elastic boundary these constant terms are
+        left out instead, see :meth:`network_parts`).  Returns
+        ``(network, cached)`` with ``cached`` the
         ``(e, f, None, w)`` to add, or None; ``network`` holds the active
         terms renumbered onto their members (``network_parts(...)["local"]``,
         the gel indices of its particles; None: all of them, unrenumbered).

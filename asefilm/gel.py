@@ -878,7 +878,9 @@ class ActiveRegion:
     tolerance : float
         Allowed confinement-stiffness error, a fraction in (0, 1).
     margin : float, um, optional
-        Least gel kept moving beyond the biofilm's tip (default ``4 spacing``).
+        Least gel kept moving beyond the biofilm's tip (default ``4 spacing``;
+        with the elastic boundary at least ``2 R_gel``, so that no cell reaches
+        the gel that is left out).
     centre : (3,) array_like, um, optional
         Default: the mean position of the cells when created.
     ratio : float
@@ -907,8 +909,8 @@ class ActiveRegion:
         if boundary not in ("fixed", "elastic"):
             raise ValueError(f"boundary must be 'fixed' or 'elastic', got {boundary!r}")
         self.boundary = boundary
-        self.calc = atoms.calc
         self._per_area = None
+        self._R_gel = float(net.params.R_gel)
         G = net.n_particles
         cells = np.flatnonzero(atoms.arrays["species"] == CELL)
         if centre is None:
@@ -945,7 +947,12 @@ class ActiveRegion:
     def required_radius(self, atoms) -> float:
         """``b`` (um) for the current cells, on the grid ``ratio^k``."""
         a = self.biofilm_radius(atoms)
-        b = max(frozen_radius(a, self.tolerance, self.nu, self.boundary), a + self.margin, 1.0)
+        margin = self.margin
+        if self.boundary == "elastic":
+            # the calculator lists no contact with the exterior: keep it out of
+            # reach of every cell (a sphere touching a tip has its centre within R_gel)
+            margin = max(margin, 2.0 * self._R_gel)
+        b = max(frozen_radius(a, self.tolerance, self.nu, self.boundary), a + margin, 1.0)
         k = math.ceil(math.log(b) / math.log(self.ratio) - 1e-12)
         return self.ratio ** k
 
@@ -979,8 +986,13 @@ class ActiveRegion:
             if changed and self.boundary == "elastic":
                 self._extrapolate(atoms, r)
             anch[r] = False
+        calc = atoms.calc
         if self.boundary == "elastic" and (changed or self.nupdates == 0):
-            self.calc.gel_boundary = self._springs(anch[:G])
+            calc.gel_boundary = self._springs(calc, anch[:G])
+            calc.results.clear()  # the terms changed, not the positions: evaluate again
+        elif self.nupdates == 0 and getattr(calc, "gel_boundary", None) is not None:
+            calc.gel_boundary = None  # a fixed surface replaces an earlier elastic one
+            calc.results.clear()
         self.nupdates += 1
         return changed
 
@@ -988,10 +1000,10 @@ class ActiveRegion:
         """Start the spheres ``new`` of a released shell on the far field of the
         old surface: ``u_j (r_j/r)^2`` from its nearest sphere ``j``."""
         from scipy.spatial import cKDTree
-        old = getattr(self.calc, "gel_boundary", None)
+        old = getattr(atoms.calc, "gel_boundary", None)
         if old is None or not len(old.index):
             return
-        net = self.calc.gel
+        net = atoms.calc.gel
         u = atoms.positions[old.index] - old.rest
         _, j = cKDTree(old.rest).query(net.positions[new])
         rj = np.linalg.norm(old.rest[j] - self.centre, axis=1)
@@ -1000,9 +1012,9 @@ class ActiveRegion:
         pos[new] = net.positions[new] + u[j] * ((rj / rn) ** 2)[:, None]
         atoms.positions = pos
 
-    def _springs(self, anchored):
+    def _springs(self, calc, anchored):
         """The :class:`ElasticBoundary` of the moving set ``~anchored``."""
-        net = self.calc.gel
+        net = calc.gel
         exterior = anchored & ~self.base
         bd = net.bonds
         ext = exterior[bd]

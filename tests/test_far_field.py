@@ -335,3 +335,25 @@ def test_elastic_evaluation_equals_the_active_terms_plus_springs(ge):
     allc.calc = BiofilmCalculator(calc.params, gel=calc.gel, terms=calc.terms)
     allc.get_forces()
     assert sorted(allc.calc.contact_jacobians(allc)["cell_gel"][1]) == sorted(gi_)
+
+
+def test_installing_a_boundary_refreshes_the_results():
+    """The region changes the terms, not the positions: the calculator must
+    evaluate again (and a fixed region removes an earlier elastic boundary)."""
+    from asefilm import BiofilmCalculator
+    atoms = scenes.embedded(seed=5, gel_extent=16.0, E_gel=1e4)
+    G = atoms.calc.gel.n_particles
+    rng = np.random.default_rng(3)
+    atoms.positions[:G] += rng.normal(scale=0.02, size=(G, 3)) * ~atoms.arrays["anchored"][:G, None]
+    E_all = atoms.get_potential_energy()
+    reg = ActiveRegion(atoms, 0.05, boundary="elastic")
+    reg.update(atoms)
+    E_el = atoms.get_potential_energy()
+    fresh = atoms.copy()
+    fresh.calc = BiofilmCalculator(atoms.calc.params, gel=atoms.calc.gel, terms=atoms.calc.terms)
+    fresh.calc.gel_boundary = atoms.calc.gel_boundary
+    assert E_el == pytest.approx(fresh.get_potential_energy(), rel=1e-12)
+    assert E_el != pytest.approx(E_all, rel=1e-6)
+    ActiveRegion(atoms, 0.05, boundary="fixed").update(atoms)
+    assert atoms.calc.gel_boundary is None
+    assert atoms.get_potential_energy() != pytest.approx(E_el, rel=1e-6)
