@@ -1,8 +1,6 @@
 """BiofilmCalculator: the ASE calculator of the biofilm model."""
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 from ase.calculators.calculator import Calculator, all_changes
 
@@ -389,7 +387,7 @@ class BiofilmCalculator(Calculator):
             if gb is not None:
                 # the terms among anchored spheres only are constant: with the
                 # far field replaced by springs they are left out with it
-                g = dataclasses.replace(g, **_terms_within(g, ~gb.exterior))
+                g = g.split(gb.exterior)[1]  # the terms with no member in the exterior
                 active = g.split(~anchored)[0]
                 frozen = active.split(np.ones(g.n_particles, bool))[1]
             else:
@@ -405,14 +403,8 @@ class BiofilmCalculator(Calculator):
                 members = np.zeros(g.n_particles, bool)
                 members[active.bonds.ravel()] = True
                 members[active.angles.ravel()] = True
-                loc = np.flatnonzero(members)
-                new = np.full(g.n_particles, -1, np.int64)
-                new[loc] = np.arange(len(loc))
-                c["local"] = loc
-                c["local_net"] = dataclasses.replace(
-                    active, positions=g.positions[loc], anchored=g.anchored[loc],
-                    bonds=np.ascontiguousarray(new[active.bonds]),
-                    angles=np.ascontiguousarray(new[active.angles]))
+                c["local"] = np.flatnonzero(members)
+                c["local_net"] = active.subnetwork(members)
             self._gel_parts = c
         return c
 
@@ -460,14 +452,6 @@ def _snapshot(atoms):
         if name in atoms.arrays:
             snap.new_array(name, atoms.arrays[name].copy())
     return snap
-
-
-def _terms_within(g, keep):
-    """Bond and angle arrays of ``g`` with every member in ``keep``."""
-    mb = keep[g.bonds].all(axis=1)
-    ma = keep[g.angles].all(axis=1) if len(g.angles) else np.zeros(0, bool)
-    return dict(bonds=g.bonds[mb], rest_lengths=g.rest_lengths[mb], k_bond=g.k_bond[mb],
-                angles=g.angles[ma], rest_angles=g.rest_angles[ma], k_angle=g.k_angle[ma])
 
 
 def _gel_stiffness(gel) -> np.ndarray:

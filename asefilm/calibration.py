@@ -302,7 +302,7 @@ def cavity_test(params: GelParameters | None = None, *, a=2.5, b=12.5, seed=0,
     net = prepare_gel(params, (L, L, L), seed=seed, vacate_radius=a, anchor_width=0.0)
     r0 = np.linalg.norm(net.positions, axis=1)
     keep = r0 <= b
-    net = _subnetwork(net, keep)
+    net = net.subnetwork(keep)
     x0 = net.positions
     r0 = np.linalg.norm(x0, axis=1)
     rhat = x0 / r0[:, None]
@@ -396,23 +396,6 @@ def far_field_compliance(atoms, boundary, b, a, loads=FAR_FIELD_LOADS):
             raise RuntimeError(f"conjugate gradients did not converge (b = {b}, {boundary})")
         out.append(float(f.ravel() @ u))
     return np.array(out), len(moving)
-
-
-def _subnetwork(net: GelNetwork, keep) -> GelNetwork:
-    """The network restricted to the particles in ``keep`` (terms inside only)."""
-    import dataclasses
-
-    keep = np.asarray(keep, bool)
-    new = -np.ones(net.n_particles, np.int64)
-    new[keep] = np.arange(int(keep.sum()))
-    mb = keep[net.bonds].all(axis=1)
-    ma = keep[net.angles].all(axis=1) if len(net.angles) else np.zeros(0, bool)
-    return dataclasses.replace(
-        net, positions=np.ascontiguousarray(net.positions[keep]),
-        bonds=np.ascontiguousarray(new[net.bonds[mb]]), rest_lengths=net.rest_lengths[mb],
-        k_bond=net.k_bond[mb], angles=np.ascontiguousarray(new[net.angles[ma]]),
-        rest_angles=net.rest_angles[ma], k_angle=net.k_angle[ma],
-        anchored=net.anchored[keep])
 
 
 def main(argv=None):

@@ -450,6 +450,19 @@ class GelNetwork:
                 k_angle=self.k_angle[a])
         return part(mb, ma), part(~mb, ~ma)
 
+    def subnetwork(self, keep) -> "GelNetwork":
+        """The network restricted to the particles in ``keep`` ((G,) bool),
+        renumbered in their order, with the terms whose members are all kept."""
+        keep = np.asarray(keep, bool)
+        new = -np.ones(self.n_particles, np.int64)
+        new[keep] = np.arange(int(keep.sum()))
+        inner = self.split(~keep)[1]  # the terms with no member outside keep
+        return dataclasses.replace(
+            inner, positions=np.ascontiguousarray(self.positions[keep]),
+            bonds=np.ascontiguousarray(new[inner.bonds]),
+            angles=np.ascontiguousarray(new[inner.angles]).reshape(-1, 3),
+            anchored=self.anchored[keep])
+
     def soften(self, factor, region) -> "GelNetwork":
         """A copy with stiffnesses divided by ``factor`` inside ``region``.
 
