@@ -209,7 +209,8 @@ class BiofilmCalculator(Calculator):
             atoms = self.atoms
         # ASE's base class keeps a full copy of the Atoms; a snapshot of what
         # check_state compares is enough and costs less per step
-        self.atoms = _snapshot(atoms)
+        # (ASE's reset() drops self.atoms before a calculation; the buffers are kept)
+        self.atoms = self._snap = _snapshot(atoms, getattr(self, "_snap", None))
         n = len(atoms)
         p = self.params
         structural = self._nl is None or any(
@@ -396,7 +397,8 @@ class BiofilmCalculator(Calculator):
                  "active": active, "frozen": frozen,
                  "empty": not (len(frozen.bonds) or len(frozen.angles)), "x": None,
                  "local": None, "local_net": active,
-                 "contactable": None if gb is None else np.flatnonzero(~gb.exterior)}
+                 "contactable": None if gb is None else (
+                     np.flatnonzero(~gb.exterior) if gb.reach is None else gb.reach)}
             if anchored.any():
                 # the active terms on their members only, renumbered: the kernels
                 # then cost what the moving gel costs, not the box
@@ -443,9 +445,23 @@ class BiofilmCalculator(Calculator):
         return cell_volumes(atoms.arrays["length"], atoms.arrays["radius"])
 
 
-def _snapshot(atoms):
-    """An Atoms holding what :meth:`BiofilmCalculator.check_state` compares."""
+def _snapshot(atoms, old=None):
+    """An Atoms holding what :meth:`BiofilmCalculator.check_state` compares
+    (``old``, a previous snapshot of as many agents, is refilled in place)."""
     from ase import Atoms
+    if old is not None and len(old) == len(atoms) and all(
+            name in old.arrays and old.arrays[name].shape == atoms.arrays[name].shape
+            and old.arrays[name].dtype == atoms.arrays[name].dtype
+            for name in WATCHED_ARRAYS if name in atoms.arrays) and all(
+            name in atoms.arrays for name in WATCHED_ARRAYS if name in old.arrays):
+        np.copyto(old.arrays["positions"], atoms.positions)
+        np.copyto(old.arrays["numbers"], atoms.numbers)
+        old.cell = atoms.cell
+        old.pbc = atoms.pbc
+        for name in WATCHED_ARRAYS:
+            if name in atoms.arrays:
+                np.copyto(old.arrays[name], atoms.arrays[name])
+        return old
     snap = Atoms(numbers=atoms.numbers, positions=atoms.positions, cell=atoms.cell,
                  pbc=atoms.pbc)
     for name in WATCHED_ARRAYS:

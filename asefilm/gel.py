@@ -816,6 +816,10 @@ class ElasticBoundary:
     rest : (nb, 3) float64, um
     radius : float, um
         The mean radius of the springs' spheres (``b``).
+    reach : (nr,) int64 or None
+        The gel spheres a cell can touch: the moving ones and the fixed ones
+        within the moving radius (None: every sphere outside the exterior).
+        The cell-gel term is evaluated on these alone.
     """
 
     exterior: np.ndarray
@@ -823,6 +827,7 @@ class ElasticBoundary:
     k: np.ndarray
     rest: np.ndarray
     radius: float
+    reach: np.ndarray | None = None
 
     def energy_forces(self, xs):
         """``(e (nb,), f (nb, 3))`` of the springs at gel positions ``xs`` (G, 3)."""
@@ -1029,6 +1034,10 @@ class ActiveRegion:
         """The :class:`ElasticBoundary` of the moving set ``~anchored``."""
         net = calc.gel
         exterior = anchored & ~self.base
+        # a cell stays within b - 2 R_gel of the centre (required_radius): the
+        # spheres it can touch move, or are fixed ones within b
+        reach = np.flatnonzero(~exterior & (~anchored | (np.linalg.norm(
+            net.positions - self.centre, axis=1) <= self.radius)))
         bd = net.bonds
         ext = exterior[bd]
         cut = ext[:, 0] ^ ext[:, 1]
@@ -1038,7 +1047,8 @@ class ActiveRegion:
         np.add.at(w, inner[ok], net.k_bond[cut][ok])
         idx = np.flatnonzero(w > 0)
         if not len(idx):
-            return ElasticBoundary(exterior, idx, np.zeros(0), np.zeros((0, 3)), self.radius)
+            return ElasticBoundary(exterior, idx, np.zeros(0), np.zeros((0, 3)), self.radius,
+                                   reach)
         X = net.positions[idx]
         bs = float(np.sum(w[idx] * np.linalg.norm(X - self.centre, axis=1)) / w[idx].sum())
         if self._per_area is None:
@@ -1050,7 +1060,7 @@ class ActiveRegion:
              / p.spacing) if _calibrated_for(p) else p.E_gel
         shear = E / (2.0 * (1.0 + self.nu))
         k = 4.0 * shear / bs * area
-        return ElasticBoundary(exterior, idx, k, X.copy(), bs)
+        return ElasticBoundary(exterior, idx, k, X.copy(), bs, reach)
 
     def __call__(self, dyn, time=None, dt=None):
         self.ncalls += 1

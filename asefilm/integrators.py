@@ -687,9 +687,10 @@ class ImplicitDynamics(_Scheme):
         return self._largest_move(qt, qr, sysd) > self.max_displacement
 
     def _largest_move(self, qt, qr, sysd):
-        move = np.zeros(len(self.atoms))
-        move[sysd["imov"]] = np.sqrt(np.einsum("ij,ij->i", qt, qt))
-        move[sysd["irot"]] += sysd["lever"] * np.sqrt(np.einsum("ij,ij->i", qr, qr))
+        move = np.sqrt(np.einsum("ij,ij->i", qt, qt))  # per movable agent
+        rot = sysd["lever"] * np.sqrt(np.einsum("ij,ij->i", qr, qr))
+        if len(rot):
+            move[sysd["tpos"][sysd["irot"]]] += rot  # every rotating cell translates too
         return float(move.max()) if len(move) else 0.0
 
     def _objective(self, q, sysd, x0, u0, E0):
@@ -701,11 +702,17 @@ class ImplicitDynamics(_Scheme):
         qr = q[nt:].reshape(-1, 3)
         if self._moves_too_far(qt, qr, sysd):
             return math.inf, None, math.inf
-        x = x0.copy()
-        x[imov] += qt
-        u = u0.copy()
-        u[irot] = _rotate(u0[irot], qr)
-        self._set_state(x, u)
+        if atoms.constraints:
+            x = x0.copy()
+            x[imov] += qt
+            u = u0.copy()
+            u[irot] = _rotate(u0[irot], qr)
+            self._set_state(x, u)
+        else:
+            # in place, the moving rows only: the others hold x0, u0 throughout
+            # the solve (a box far larger than its moving gel copies nothing)
+            atoms.arrays["positions"][imov] = x0[imov] + qt
+            atoms.arrays["director"][irot] = _rotate(u0[irot], qr)
         E = calc.get_property("energy", atoms)
         # one evaluation fills every result: no second and third state check
         F = calc.results["forces"]

@@ -262,6 +262,24 @@ def test_cache_sees_director_and_length_changes():
     assert E1 != E2
 
 
+def test_in_place_position_changes_are_seen_every_time():
+    """The calculator refills one snapshot of the compared arrays in place:
+    it must hold copies, so that edits of the Atoms' own arrays (as the
+    implicit solve makes them) are seen at every evaluation, not only the first."""
+    atoms = pair([0, 1.5, 0], [1, 0, 0], [1, 0, 0], 2.0, 2.0)
+    energies = []
+    for step in range(4):
+        atoms.arrays["positions"][1, 1] -= 0.05  # in place, into the contact
+        atoms.arrays["director"][0] = [np.cos(0.1 * step), np.sin(0.1 * step), 0.0]
+        E = atoms.get_potential_energy()
+        ref = cellcell_reference(atoms.positions, atoms.arrays["director"],
+                                 atoms.arrays["length"], P)[0]
+        assert E == pytest.approx(ref, rel=1e-12)
+        energies.append(E)
+    assert len(set(energies)) == 4
+    assert atoms.calc.atoms.arrays["positions"] is not atoms.arrays["positions"]
+
+
 def test_neighbour_list_skin_and_rebuild():
     atoms = dense_rods(n=60, seed=4)
     calc = atoms.calc

@@ -245,6 +245,23 @@ def test_elastic_boundary_replaces_the_far_gel_by_springs(ge):
             assert -(e[0] - e[1]) / (2 * eps) == pytest.approx(F[i, c], rel=1e-6, abs=1e-7)
 
 
+def test_cell_gel_term_covers_the_spheres_a_cell_can_reach(ge):
+    """The cell-gel term is evaluated on the moving spheres and the fixed ones
+    within b (a cell stays 2 R_gel inside b), not on the box's anchors far away."""
+    calc = ge.calc
+    reg = calc.active_region
+    gb = calc.gel_boundary
+    G = calc.gel.n_particles
+    anch = ge.arrays["anchored"][:G]
+    reach = np.zeros(G, bool)
+    reach[gb.reach] = True
+    assert reach[~anch].all() and not reach[gb.exterior].any()
+    d = np.linalg.norm(calc.gel.positions - reg.centre, axis=1)
+    np.testing.assert_array_equal(reach & anch, anch & ~gb.exterior & (d <= reg.radius))
+    assert reach.sum() < (~gb.exterior).sum()  # the box's own anchors are left out
+    assert reg.biofilm_radius(ge) + 2 * calc.gel.params.R_gel <= reg.radius
+
+
 def test_elastic_operator_is_the_hessian_with_springs(ge):
     """GelOperator with the springs equals central differences of the
     calculator's forces at the stress-free state, the boundary's columns included."""

@@ -24,6 +24,7 @@ and its force scattered, once, and the angles of the 32 vertices on the
 same pair of arm slots are evaluated together in a vectorised loop;
 only the particles in the angles are touched.
 """
+import functools
 import math
 
 import numpy as np
@@ -33,9 +34,14 @@ from .neighbors import counting_sort
 
 
 def term_bounds(nterms: int, nchunks: int) -> np.ndarray:
-    """Split ``nterms`` terms into ``nchunks`` contiguous ranges (int64, nchunks+1)."""
-    nchunks = max(1, int(nchunks))
-    return np.linspace(0, int(nterms), nchunks + 1).astype(np.int64)
+    """Split ``nterms`` terms into ``nchunks`` contiguous ranges (int64, nchunks+1;
+    cached, as it is asked for once per evaluation: not to be written to)."""
+    return _term_bounds(int(nterms), max(1, int(nchunks)))
+
+
+@functools.lru_cache(maxsize=64)
+def _term_bounds(nterms, nchunks):
+    return np.linspace(0, nterms, nchunks + 1).astype(np.int64)
 
 
 @dual
