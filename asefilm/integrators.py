@@ -452,7 +452,15 @@ class ImplicitDynamics(_Scheme):
     timestep : float, s
         The step, in growth time.
     ftol : float, pN
-        Convergence threshold on the residual force (above).
+        Convergence threshold on the residual force (above).  Default 1e-5,
+        for relaxations; growth runs need far less: on 10 um G-I boxes (dt =
+        30 s, c = 1000, 2 seeds to 6 cells, against dt = 10 s and 1e-3 pN)
+        1 pN put S, p and tau_eq within 0.4, 0.2 and 0.7 % in a 10 kPa gel
+        and 3.3 % (at the noise), 0.3 and 0.6 % in a 100 kPa gel, as 1e-2 pN
+        did (0.4, 0.2, 0.5 %; 3.4, 2.5 and 8.5 %), with 36-39 % fewer
+        evaluations; 3 pN put p 4 % off and 10 pN 22-80 %
+        (``benchmarks/results/accuracy-ftol*.json``).  The examples and the
+        scale benchmark take 1 pN.
     maxiter : int
         L-BFGS iterations per solve; a solve not converged by then is retried
         at half the step.  Default 500, for relaxations at tight ``ftol``
@@ -483,9 +491,20 @@ class ImplicitDynamics(_Scheme):
         than the continuous dynamics (measured on a growing cluster: 0.024
         um from the explicit path at the default, 0.14-0.18 um with ``R``;
         on a 10 um G-I box, 2 seeds to 6 cells, ``max_displacement`` = 0.8
-        and 1.6 um saved 20-28 % of the wall time but put S, p and tau_eq
-        27-165 % off, the default 0.4, 0.17 and 0.53 %:
-        ``benchmarks/results/accuracy-maxdisp.json``).
+        and 1.6 um saved 20-28 % of the wall time; 0.8 um put S, p and tau_eq
+        38, 32 and 27 % off, each no more than the noise of the paired
+        difference of two seeds (so not resolved), 1.6 um put p and tau_eq 74
+        and 165 % off against a noise of 40 and 68 %; the default 0.4, 0.17
+        and 0.53 %: ``benchmarks/results/accuracy-maxdisp.json``).  In a
+        stiff gel the largest moves follow divisions: the gel's axial
+        compression of the mother (10^4 pN at 100 kPa) passes at once onto
+        the daughters' new contact, which it drives into the hard core, and
+        the collinear pair then buckles.  On a 20 um box at 100 kPa (dt = 30
+        s, ftol 1e-2 pN, c = 1000, ``maxiter`` 80) to 12 cells, 298 steps at
+        the full step took 5,520 of the 21,862 evaluations and the 490 shorter
+        steps after divisions the rest; with 1.6 um the run took 535 steps but
+        37,511 evaluations (solves of the whole collapse in one step do not
+        converge within 80 iterations and are halved).
     preconditioner : {"multigrid", "contacts", "diagonal", False}
         ``"multigrid"`` (default; True means the same): the Jacobi scaling,
         the cells' contact block (``"contacts"``) and, in gel scenes, one
