@@ -1005,7 +1005,9 @@ class ActiveRegion:
                 self._extrapolate(atoms, r)
             anch[r] = False
         calc = atoms.calc
-        if self.boundary == "elastic" and (changed or self.nupdates == 0):
+        if self.boundary == "elastic":
+            # b grew: new springs if a shell was released, and in any case the
+            # fixed spheres within the new b join those a cell can reach
             calc.gel_boundary = self._springs(calc, anch[:G])
             calc.results.clear()  # the terms changed, not the positions: evaluate again
         elif self.nupdates == 0 and getattr(calc, "gel_boundary", None) is not None:

@@ -458,9 +458,11 @@ class ImplicitDynamics(_Scheme):
         1 pN put S, p and tau_eq within 0.4, 0.2 and 0.7 % in a 10 kPa gel
         and 3.3 % (at the noise), 0.3 and 0.6 % in a 100 kPa gel, as 1e-2 pN
         did (0.4, 0.2, 0.5 %; 3.4, 2.5 and 8.5 %), with 36-39 % fewer
-        evaluations; 3 pN put p 4 % off and 10 pN 22-80 %
-        (``benchmarks/results/accuracy-ftol*.json``).  The examples and the
-        scale benchmark take 1 pN.
+        evaluations, and in a 10 um G-II box (10 kPa) S, p, tau_eq
+        1.6, 1.3 and 2.1 % as 1e-2 pN did (1.6, 1.3, 2.0 %) with 51 % fewer;
+        3 pN put p and tau_eq 4.1 and 2.5 % off (at the noise of two seeds)
+        and 10 pN 22-80 % (``benchmarks/results/accuracy-ftol*.json``).  The
+        examples and the scale benchmark take 1 pN.
     maxiter : int
         L-BFGS iterations per solve; a solve not converged by then is retried
         at half the step.  Default 500, for relaxations at tight ``ftol``
@@ -491,9 +493,9 @@ class ImplicitDynamics(_Scheme):
         than the continuous dynamics (measured on a growing cluster: 0.024
         um from the explicit path at the default, 0.14-0.18 um with ``R``;
         on a 10 um G-I box, 2 seeds to 6 cells, ``max_displacement`` = 0.8
-        and 1.6 um saved 20-28 % of the wall time; 0.8 um put S, p and tau_eq
-        38, 32 and 27 % off, each no more than the noise of the paired
-        difference of two seeds (so not resolved), 1.6 um put p and tau_eq 74
+        and 1.6 um saved 22-28 % of the wall time; 0.8 um put S, p and tau_eq
+        38, 32 and 27 % off, each at the noise of the paired difference of
+        two seeds (so not resolved), 1.6 um put p and tau_eq 74
         and 165 % off against a noise of 40 and 68 %; the default 0.4, 0.17
         and 0.53 %: ``benchmarks/results/accuracy-maxdisp.json``).  In a
         stiff gel the largest moves follow divisions: the gel's axial

@@ -265,19 +265,37 @@ def test_cache_sees_director_and_length_changes():
 def test_in_place_position_changes_are_seen_every_time():
     """The calculator refills one snapshot of the compared arrays in place:
     it must hold copies, so that edits of the Atoms' own arrays (as the
-    implicit solve makes them) are seen at every evaluation, not only the first."""
+    implicit solve makes them) are seen at every evaluation, one array at a
+    time, and a return to an earlier state gives that state's energy again."""
+    from asefilm.calculator import WATCHED_ARRAYS
     atoms = pair([0, 1.5, 0], [1, 0, 0], [1, 0, 0], 2.0, 2.0)
-    energies = []
-    for step in range(4):
-        atoms.arrays["positions"][1, 1] -= 0.05  # in place, into the contact
-        atoms.arrays["director"][0] = [np.cos(0.1 * step), np.sin(0.1 * step), 0.0]
+
+    def check():
         E = atoms.get_potential_energy()
         ref = cellcell_reference(atoms.positions, atoms.arrays["director"],
                                  atoms.arrays["length"], P)[0]
         assert E == pytest.approx(ref, rel=1e-12)
-        energies.append(E)
-    assert len(set(energies)) == 4
-    assert atoms.calc.atoms.arrays["positions"] is not atoms.arrays["positions"]
+        return E
+
+    E0 = check()
+    seen = [E0]
+    for step in range(1, 3):
+        atoms.arrays["positions"][1, 1] -= 0.05  # positions alone, in place
+        seen.append(check())
+        atoms.arrays["director"][0] = [np.cos(0.1 * step), np.sin(0.1 * step), 0.0]
+        seen.append(check())  # directors alone, in place
+        atoms.arrays["length"][0] += 0.4  # a watched array alone, in place
+        seen.append(check())
+    # every edit changes the energy: a stale result would repeat the last one
+    assert all(a != b for a, b in zip(seen, seen[1:]))
+    # back to the start, in place: the first state's energy again
+    atoms.arrays["positions"][1, 1] += 0.10
+    atoms.arrays["director"][0] = [1.0, 0.0, 0.0]
+    atoms.arrays["length"][0] -= 0.8
+    assert check() == pytest.approx(E0, rel=1e-12)
+    snap = atoms.calc.atoms
+    for name in ("positions", "numbers") + WATCHED_ARRAYS:
+        assert not np.shares_memory(snap.arrays[name], atoms.arrays[name]), name
 
 
 def test_neighbour_list_skin_and_rebuild():

@@ -245,21 +245,41 @@ def test_elastic_boundary_replaces_the_far_gel_by_springs(ge):
             assert -(e[0] - e[1]) / (2 * eps) == pytest.approx(F[i, c], rel=1e-6, abs=1e-7)
 
 
-def test_cell_gel_term_covers_the_spheres_a_cell_can_reach(ge):
+def test_cell_gel_term_covers_the_spheres_a_cell_can_reach():
     """The cell-gel term is evaluated on the moving spheres and the fixed ones
-    within b (a cell stays 2 R_gel inside b), not on the box's anchors far away."""
-    calc = ge.calc
+    within b (a cell stays 2 R_gel inside b), not on the box's anchors beyond:
+    a cell pressed against the box's anchors gets the forces of a list over
+    every sphere outside the exterior."""
+    import dataclasses
+    atoms = scenes.embedded(seed=3, gel_extent=10.0, E_gel=1e4, far_field=0.1)
+    calc = atoms.calc
     reg = calc.active_region
-    gb = calc.gel_boundary
     G = calc.gel.n_particles
-    anch = ge.arrays["anchored"][:G]
+    base = reg.base
+    cell = np.flatnonzero(atoms.arrays["species"] == CELL)[0]
+    # the cell's tip against the nearest anchored sphere of the box
+    d = np.linalg.norm(calc.gel.positions - reg.centre, axis=1)
+    j = np.flatnonzero(base)[np.argmin(d[base])]
+    u = calc.gel.positions[j] - reg.centre
+    u /= np.linalg.norm(u)
+    atoms.arrays["director"][cell] = u
+    tip = 0.5 * atoms.arrays["length"][cell] + atoms.arrays["radius"][cell]
+    atoms.positions[cell] = calc.gel.positions[j] - (tip + 0.9 * calc.gel.params.R_gel) * u
+    reg.update(atoms)
+    gb = calc.gel_boundary
+    anch = atoms.arrays["anchored"][:G]
     reach = np.zeros(G, bool)
     reach[gb.reach] = True
     assert reach[~anch].all() and not reach[gb.exterior].any()
-    d = np.linalg.norm(calc.gel.positions - reg.centre, axis=1)
     np.testing.assert_array_equal(reach & anch, anch & ~gb.exterior & (d <= reg.radius))
-    assert reach.sum() < (~gb.exterior).sum()  # the box's own anchors are left out
-    assert reg.biofilm_radius(ge) + 2 * calc.gel.params.R_gel <= reg.radius
+    assert (reach & base).any() and not reach[base & (d > reg.radius)].any()
+    assert reg.biofilm_radius(atoms) + 2 * calc.gel.params.R_gel <= reg.radius
+    F = atoms.get_forces().copy()
+    jac = calc.contact_jacobians(atoms)
+    assert base[jac["cell_gel"][1]].any()  # the cell touches the box's anchors
+    calc.gel_boundary = dataclasses.replace(gb, reach=None)  # every non-exterior sphere
+    calc.results.clear()
+    np.testing.assert_allclose(atoms.get_forces(), F, rtol=0, atol=1e-9 * np.abs(F).max())
 
 
 def test_elastic_operator_is_the_hessian_with_springs(ge):
