@@ -23,10 +23,10 @@ def parser(description, cells=60, gel_extent=16.0, speedup=1e3):
                          "implicit (gel scenes)")
     ap.add_argument("--timestep", type=float, default=30.0,
                     help="step (implicit) or largest step (adaptive), s")
-    ap.add_argument("--ftol", type=float, default=1.0,
+    ap.add_argument("--ftol", type=float, default=1e-2,
                     help="residual force of an implicit solve (pN; README: 1 pN is as "
-                         "accurate as 0.01 pN in 10 and 100 kPa gels with a third fewer "
-                         "evaluations)")
+                         "accurate in small boxes with a third fewer evaluations, but a "
+                         "stiff-gel run at 1 pN stopped on a closest-point kink)")
     ap.add_argument("--maxiter", type=int, default=80,
                     help="implicit: L-BFGS iterations before a solve is retried at half the "
                          "step (README: the same steps as 500 with half the evaluations)")
