@@ -1038,8 +1038,9 @@ class ActiveRegion:
         exterior = anchored & ~self.base
         # a cell stays within b - 2 R_gel of the centre (required_radius): the
         # spheres it can touch move, or are fixed ones within b
-        reach = np.flatnonzero(~exterior & (~anchored | (np.linalg.norm(
-            net.positions - self.centre, axis=1) <= self.radius)))
+        within = np.zeros(net.n_particles, bool)
+        within[self._order[:int(np.searchsorted(self._dsorted, self.radius, side="right"))]] = True
+        reach = np.flatnonzero(~exterior & (~anchored | within))
         bd = net.bonds
         ext = exterior[bd]
         cut = ext[:, 0] ^ ext[:, 1]

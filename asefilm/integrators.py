@@ -729,17 +729,11 @@ class ImplicitDynamics(_Scheme):
         qr = q[nt:].reshape(-1, 3)
         if self._moves_too_far(qt, qr, sysd):
             return math.inf, None, math.inf
-        if atoms.constraints:
-            x = x0.copy()
-            x[imov] += qt
-            u = u0.copy()
-            u[irot] = _rotate(u0[irot], qr)
-            self._set_state(x, u)
-        else:
-            # in place, the moving rows only: the others hold x0, u0 throughout
-            # the solve (a box far larger than its moving gel copies nothing)
-            atoms.arrays["positions"][imov] = x0[imov] + qt
-            atoms.arrays["director"][irot] = _rotate(u0[irot], qr)
+        # in place, the moving rows only (as _set_state, no constraint is
+        # applied): the others hold x0, u0 throughout the solve, so a box far
+        # larger than its moving gel copies nothing
+        atoms.arrays["positions"][imov] = x0[imov] + qt
+        atoms.arrays["director"][irot] = _rotate(u0[irot], qr)
         E = calc.get_property("energy", atoms)
         # one evaluation fills every result: no second and third state check
         F = calc.results["forces"]
