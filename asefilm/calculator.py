@@ -261,7 +261,7 @@ class BiofilmCalculator(Calculator):
         if "cell_cell" in terms and nc:
             nl = self._neighbors(x, u, h, r, structural)
             e, f, t, w, k, ncont = cellcell_forces(
-                nc, x, u, h, r, p.E0 * sqR, p.Ec * sqR, p.shell,
+                nc, x, u, h, r, p.E0 * sqR, p.Ec * sqR, p.shell, p.closest_point_eps,
                 nl["offsets"], nl["nbr"], nl["bounds"], want_virial)
             self.stats["contacts"] = int(ncont)
             add(cells, e, f, t, w, k)
@@ -362,7 +362,8 @@ class BiofilmCalculator(Calculator):
         sqR = np.sqrt(p.R)
         if "cell_cell" in self.terms and len(cells) and self._nl is not None:
             i, j, k, Ji, Jj = cellcell_jacobians(x, u, h, r, p.E0 * sqR, p.Ec * sqR, p.shell,
-                                                 self._nl["offsets"], self._nl["nbr"])
+                                                 p.closest_point_eps, self._nl["offsets"],
+                                                 self._nl["nbr"])
             out["cell_cell"] = (cells[i], cells[j], k, Ji, Jj)
         if "cell_gel" in self.terms and len(cells) and len(gels) and self._xl is not None:
             if self._xl.get("subset") is not None:  # the list holds the contactable spheres

@@ -156,6 +156,18 @@ class Parameters(RangeChecked):
         5e-2 N/m = 5e4 pN/um, which would sink a gel sphere 5.4 um into the
         substrate (more than its radius 1 um); 50 pN/um (5e-2 mN/m) gives an
         equilibrium overlap of 0.054 um and is the default.
+    closest_point_eps : float
+        Regularisation of the closest points of two rods: the contact
+        distance of eq. (1)-(2) is ``min sqrt(|p_i(s) - p_j(t)|^2 + eps (s^2
+        + t^2))`` over the two centre segments (um^2 per um^2).  Not in the
+        paper, whose closest points of nearly parallel rods are
+        ill-conditioned (they sweep along the rods as ``1/theta^2`` of the
+        relative angle; daughters inherit the mother's director and stay
+        within 1e-4 rad of it in a stiff gel, where a 1e-4 um move then swings
+        a contact's torque by 10^4 pN um and stalls the implicit solve).
+        1e-5 bounds that sensitivity by 1e5 and lengthens a contact
+        distance by at most ``eps (h_i^2 + h_j^2)/(2 d)``, 3e-5 um at the
+        division length (1e-4 of the shell); 0 is the paper's closest points.
     """
 
     R: float = field(default=0.8, metadata=_meta("um", "cell radius", 0.0))
@@ -183,6 +195,8 @@ class Parameters(RangeChecked):
     E1: float = field(default=5.0e3, metadata=_meta("Pa", "gel-substrate stiffness", 0.0))
     Sigma1: float = field(default=50.0, metadata=_meta(
         "pN/um", "gel-substrate adhesion energy", 0.0, None, low_open=False))
+    closest_point_eps: float = field(default=1e-5, metadata=_meta(
+        "1", "closest-point regularisation", 0.0, 1e-2, low_open=False))
 
     def __post_init__(self):
         self._check_fields()

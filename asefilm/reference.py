@@ -44,6 +44,34 @@ def closest_points_reference(ci, ni, hi, cj, nj, hj):
     return float(best[0]), float(best[1])
 
 
+def regularised_closest_points_reference(ci, ni, hi, cj, nj, hj, eps):
+    """(s, t, G) minimising ``G = |ci + s ni - cj - t nj|^2 + eps (s^2 + t^2)``
+    over ``|s|<=hi, |t|<=hj`` (``eps > 0``), by the conditions of a convex
+    quadratic on a box: the stationary point if it lies inside, else the
+    best of the one-dimensional minima along the four edges and the four
+    corners."""
+    ci, ni, cj, nj = (np.asarray(a, float) for a in (ci, ni, cj, nj))
+    r = ci - cj
+
+    def G(s, t):
+        d = r + s * ni - t * nj
+        return float(d @ d + eps * (s * s + t * t))
+
+    # G = |r|^2 + z^T H z / 2 + g^T z with z = (s, t)
+    H = 2.0 * np.array([[1.0 + eps, -ni @ nj], [-ni @ nj, 1.0 + eps]])
+    g = 2.0 * np.array([ni @ r, -(nj @ r)])
+    z = np.linalg.solve(H, -g)
+    if abs(z[0]) <= hi and abs(z[1]) <= hj:
+        return float(z[0]), float(z[1]), G(*z)
+    cands = [(a, b) for a in (-hi, hi) for b in (-hj, hj)]
+    for a in (-hi, hi):  # s fixed: minimise over t
+        cands.append((a, float(np.clip(-(g[1] + H[1, 0] * a) / H[1, 1], -hj, hj))))
+    for b in (-hj, hj):
+        cands.append((float(np.clip(-(g[0] + H[0, 1] * b) / H[0, 0], -hi, hi)), b))
+    s, t = min(cands, key=lambda st: G(*st))
+    return float(s), float(t), G(s, t)
+
+
 def hertz_reference(delta, E0, Ec, R, Rc):
     """Energy and force magnitude of eq. (1) written out literally."""
     if delta <= 0:
@@ -58,7 +86,8 @@ def hertz_reference(delta, E0, Ec, R, Rc):
 
 
 def cellcell_reference(x, u, L, params):
-    """Energy, forces, torques and virials of all cell pairs, brute force.
+    """Energy, forces, torques and virials of all cell pairs, brute force,
+    at the regularised closest points of ``params.closest_point_eps``.
 
     Returns (energy, forces (N,3), torques (N,3), virials (N,3,3)).
     """
@@ -73,18 +102,23 @@ def cellcell_reference(x, u, L, params):
     R = params.R
     for i in range(n):
         for j in range(i + 1, n):
-            s, t = closest_points_reference(x[i], u[i], L[i] / 2, x[j], u[j], L[j] / 2)
+            eps = params.closest_point_eps
+            if eps > 0:
+                s, t, _ = regularised_closest_points_reference(
+                    x[i], u[i], L[i] / 2, x[j], u[j], L[j] / 2, eps)
+            else:
+                s, t = closest_points_reference(x[i], u[i], L[i] / 2, x[j], u[j], L[j] / 2)
             pi = x[i] + s * u[i]
             pj = x[j] + t * u[j]
             d = pi - pj
-            dist = np.linalg.norm(d)
+            dist = np.sqrt(d @ d + eps * (s * s + t * t))  # sqrt(G), from p_i - p_j
             delta = 2 * R - dist
             if delta <= 0:
                 continue
             e, f = hertz_reference(delta, params.E0, params.Ec, R, params.Rc)
             E += e
-            if dist > 1e-12:
-                e_hat = d / dist
+            if np.linalg.norm(d) > 1e-12:
+                e_hat = d / dist  # of norm <= 1 with eps: the gradient of sqrt(G)
             else:  # intersecting axes: the common normal, as the kernel does
                 c = np.cross(u[i], u[j])
                 if np.linalg.norm(c) < 1e-12:

@@ -80,7 +80,8 @@ def measure(n, steps, repeats, shuffle=False):
     # warm up (compilation) on the real arrays
     off, nbr = build_half_list(n, x, u, h, r, calc.skin)
     b = chunk_bounds(off, _numba.num_threads())
-    args = (x, u, h, r, p.E0 * p.R**0.5, p.Ec * p.R**0.5, p.shell, off, nbr, b, False)
+    args = (x, u, h, r, p.E0 * p.R**0.5, p.Ec * p.R**0.5, p.shell, p.closest_point_eps, off,
+            nbr, b, False)
     cellcell_forces(n, *args)
     t = []
     for _ in range(repeats):

@@ -7,6 +7,8 @@ from asefilm.reference import cellcell_reference, hertz_reference
 from helpers import dense_rods, pair, rotation_matrix
 
 P = Parameters()
+#: the paper's closest points, unregularised: the analytic geometry cases
+P0 = P.replace(closest_point_eps=0.0)
 A = P.E0 * np.sqrt(P.R)
 B = P.Ec * np.sqrt(P.R)
 DC = P.R - P.Rc
@@ -122,14 +124,14 @@ def f_of(delta):
 def test_collinear_cap_to_cap():
     L = 2.0
     delta = 0.2
-    atoms = pair([L + 2 * P.R - delta, 0, 0], [1, 0, 0], [1, 0, 0], L, L)
+    atoms = pair([L + 2 * P.R - delta, 0, 0], [1, 0, 0], [1, 0, 0], L, L, params=P0)
     F = atoms.get_forces()
     T = atoms.calc.get_property("torques", atoms)
     np.testing.assert_allclose(F[0], [-f_of(delta), 0, 0], rtol=1e-12)
     np.testing.assert_allclose(F[1], [f_of(delta), 0, 0], rtol=1e-12)
     np.testing.assert_allclose(T, 0, atol=1e-14)
     # antiparallel directors give the same contact
-    atoms = pair([L + 2 * P.R - delta, 0, 0], [1, 0, 0], [-1, 0, 0], L, L)
+    atoms = pair([L + 2 * P.R - delta, 0, 0], [1, 0, 0], [-1, 0, 0], L, L, params=P0)
     np.testing.assert_allclose(atoms.get_forces()[1], [f_of(delta), 0, 0], rtol=1e-12)
 
 
@@ -137,18 +139,18 @@ def test_short_daughters_and_spheres():
     # two very short rods (L = 0.05 and 0) touching end-on at an angle
     delta = 0.15
     atoms = pair([0, 0, 0.025 + 2 * P.R - delta], [0, 0, 1], [1, 0, 0], 0.05, 0.0,
-                 x1=(0, 0, 0))
+                 x1=(0, 0, 0), params=P0)
     F = atoms.get_forces()
     T = atoms.calc.get_property("torques", atoms)
     np.testing.assert_allclose(F[1], [0, 0, f_of(delta)], rtol=1e-10)
     np.testing.assert_allclose(T, 0, atol=1e-12)
     # a short rod touching the side of a long one off centre: torque on the long one only
-    atoms = pair([1.0, 2 * P.R - delta, 0], [0, 1, 0], [1, 0, 0], 0.0 + 1e-3, 3.0)
+    atoms = pair([1.0, 2 * P.R - delta, 0], [0, 1, 0], [1, 0, 0], 0.0 + 1e-3, 3.0, params=P0)
     atoms.positions[1] = [0.7, 0, 0]
     atoms.positions[0] = [0, 0, 0]
     atoms = make_cells([[0.7, 0, 0], [0, 2 * P.R - delta, 0]], [[1, 0, 0], [0, 1, 0]],
-                       [3.0, 0.0])
-    atoms.calc = BiofilmCalculator()
+                       [3.0, 0.0], P0)
+    atoms.calc = BiofilmCalculator(P0)
     T = atoms.calc.get_property("torques", atoms)
     F = atoms.get_forces()
     np.testing.assert_allclose(F[1], [0, f_of(delta), 0], rtol=1e-10)
@@ -160,11 +162,11 @@ def test_short_daughters_and_spheres():
 def test_exactly_parallel_rods_have_no_spurious_torque():
     delta = 0.1
     # side by side and aligned: no torque at all
-    atoms = pair([0, 2 * P.R - delta, 0], [1, 0, 0], [1, 0, 0], 3.0, 3.0)
+    atoms = pair([0, 2 * P.R - delta, 0], [1, 0, 0], [1, 0, 0], 3.0, 3.0, params=P0)
     T = atoms.calc.get_property("torques", atoms)
     np.testing.assert_allclose(T, 0, atol=1e-14)
     # offset by 1.0 along the axis: contact at the middle of the overlap
-    atoms = pair([1.0, 2 * P.R - delta, 0], [1, 0, 0], [-1, 0, 0], 3.0, 3.0)
+    atoms = pair([1.0, 2 * P.R - delta, 0], [1, 0, 0], [-1, 0, 0], 3.0, 3.0, params=P0)
     F = atoms.get_forces()
     T = atoms.calc.get_property("torques", atoms)
     # overlap of [-1.5, 1.5] and [-0.5, 2.5] is [-0.5, 1.5], middle 0.5
@@ -176,13 +178,13 @@ def test_exactly_parallel_rods_have_no_spurious_torque():
 def test_crossing_rods():
     delta = 0.25
     # crossing at both centres
-    atoms = pair([0, 0, 2 * P.R - delta], [1, 0, 0], [0, 1, 0], 3.0, 3.0)
+    atoms = pair([0, 0, 2 * P.R - delta], [1, 0, 0], [0, 1, 0], 3.0, 3.0, params=P0)
     F = atoms.get_forces()
     T = atoms.calc.get_property("torques", atoms)
     np.testing.assert_allclose(F[1], [0, 0, f_of(delta)], rtol=1e-12)
     np.testing.assert_allclose(T, 0, atol=1e-14)
     # crossing 0.8 from the centre of rod 0 and 0.3 from that of rod 1
-    atoms = pair([0.8, -0.3, 2 * P.R - delta], [1, 0, 0], [0, 1, 0], 3.0, 3.0)
+    atoms = pair([0.8, -0.3, 2 * P.R - delta], [1, 0, 0], [0, 1, 0], 3.0, 3.0, params=P0)
     F = atoms.get_forces()
     T = atoms.calc.get_property("torques", atoms)
     np.testing.assert_allclose(F[1], [0, 0, f_of(delta)], rtol=1e-12)
@@ -341,8 +343,107 @@ def test_parallel_kernel_matches_serial():
     o1, n1 = build_half_list.serial(x, u, h, r, 0.4)
     o2, n2 = build_half_list.parallel(x, u, h, r, 0.4)
     assert np.array_equal(o1, o2) and np.array_equal(n1, n2)
-    res1 = cellcell_forces.serial(x, u, h, r, A, B, DC, o1, n1, chunk_bounds(o1, 1), True)
-    res2 = cellcell_forces.parallel(x, u, h, r, A, B, DC, o1, n1, chunk_bounds(o1, 4), True)
+    res1 = cellcell_forces.serial(x, u, h, r, A, B, DC, P.closest_point_eps, o1, n1,
+                                  chunk_bounds(o1, 1), True)
+    res2 = cellcell_forces.parallel(x, u, h, r, A, B, DC, P.closest_point_eps, o1, n1,
+                                    chunk_bounds(o1, 4), True)
     for a, b in zip(res1[:5], res2[:5]):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
     assert res1[5] == res2[5]
+
+
+def _tilted(theta, axis):
+    from asefilm.integrators import _rotate
+    return _rotate(np.array([[1.0, 0.0, 0.0]]), theta * np.asarray([axis], float))[0]
+
+
+def test_regularised_closest_points_analytic():
+    """The contact distance is ``sqrt(G)``, ``G = min |p_i - p_j|^2 + eps (s^2
+    + t^2)``, and the force ``F(2R - sqrt(G)) (p_i - p_j)/sqrt(G)``."""
+    eps = P.closest_point_eps
+    assert eps > 0
+    L, delta = 2.0, 0.2
+    # collinear cap to cap: the corner s = L/2, t = -L/2
+    D = L + 2 * P.R - delta
+    atoms = pair([D, 0, 0], [1, 0, 0], [1, 0, 0], L, L)
+    F = atoms.get_forces()
+    gap = D - L
+    dist = np.sqrt(gap**2 + eps * 2 * (L / 2) ** 2)
+    np.testing.assert_allclose(F[1], [f_of(2 * P.R - dist) * gap / dist, 0, 0], rtol=1e-12)
+    np.testing.assert_allclose(atoms.calc.get_property("torques", atoms), 0, atol=1e-14)
+    assert dist - gap <= eps * (L / 2) ** 2 / gap * (1 + 1e-12)  # the bias bound
+    # antiparallel, offset by 1.0 along the axis: G = (s + t - 1)^2 + d^2 +
+    # eps (s^2 + t^2) is least at s = t = 1/(2 + eps), near the middle (0.5)
+    # of the overlap that the unregularised contact takes
+    d = 2 * P.R - 0.1
+    atoms = pair([1.0, d, 0], [1, 0, 0], [-1, 0, 0], 3.0, 3.0)
+    F = atoms.get_forces()
+    T = atoms.calc.get_property("torques", atoms)
+    s = 1.0 / (2.0 + eps)
+    gvec = np.array([2 * s - 1, -d, 0.0])  # p_i - p_j
+    dist = np.sqrt(gvec @ gvec + 2 * eps * s**2)
+    # the axial part 2s - 1 ~ -eps/2 comes from a 2x2 solve of condition
+    # ~2/eps: round-off f (2/eps) eps_mach ~ 1e-9 pN
+    np.testing.assert_allclose(F[0], f_of(2 * P.R - dist) * gvec / dist, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(F[1], -F[0], rtol=1e-15)
+    np.testing.assert_allclose(T[0], np.cross([s, 0, 0], F[0]), rtol=1e-12)
+    np.testing.assert_allclose(T[1], np.cross([-s, 0, 0], F[1]), rtol=1e-12)
+
+
+def test_regularisation_bounds_the_sweep_of_near_parallel_contacts():
+    """Two rods side by side, 5e-5 rad apart out of their plane: without the
+    regularisation a 1e-4 um move sweeps the closest point along the rods and
+    the torque by the force times the half length; with it the torque moves
+    by less than 1e-3 of that, and is still minus the energy's derivative."""
+    u2 = _tilted(5e-5, [0, 1, 0])
+
+    def torque(params, dz):
+        atoms = pair([0.2, 1.3, dz], [1, 0, 0], u2, 3.0, 2.6, params=params)
+        return atoms.calc.get_property("torques", atoms)[0, 2], atoms
+
+    T0, atoms = torque(P0, 0.0)
+    scale = np.linalg.norm(atoms.get_forces()[0]) * 1.3  # force x shorter half length
+    swing0 = abs(torque(P0, 1e-4)[0] - torque(P0, -1e-4)[0])
+    swing = abs(torque(P, 1e-4)[0] - torque(P, -1e-4)[0])
+    assert swing0 > 1.5 * scale
+    assert swing < 1e-3 * scale
+
+
+@pytest.mark.parametrize("theta", [0.0, 1e-9, 1e-7, 5e-5, 1e-3, 3e-2])
+def test_near_parallel_forces_and_torques_are_energy_derivatives(theta):
+    """Central differences of the energy against forces and torques for
+    nearly parallel rods in contact, tilted in and out of their plane, offset
+    along their axes (the regularised closest points)."""
+    from asefilm.integrators import _rotate
+    rng = np.random.default_rng(int(theta * 1e9) % 1000)
+    for axis in ([0, 0, 1], [0, 1, 0], [0.3, 0.5, 0.8]):
+        atoms = pair([rng.uniform(-1, 1), 1.25, rng.uniform(-0.1, 0.1)], [1, 0, 0],
+                     _tilted(theta, axis), 2.0, 2.5)
+        F = atoms.get_forces()
+        T = atoms.calc.get_property("torques", atoms)
+        h = 1e-7
+        x0 = atoms.positions.copy()
+        u0 = atoms.arrays["director"].copy()
+        for a in range(2):
+            for c in range(3):
+                x = x0.copy()
+                x[a, c] += h
+                atoms.positions = x
+                ep = energy(atoms)
+                x[a, c] -= 2 * h
+                atoms.positions = x
+                em = energy(atoms)
+                atoms.positions = x0
+                # O(h^2 U''') + round-off U eps_mach / h, U ~ 10 pN um: 1e-7 pN
+                assert -(ep - em) / (2 * h) == pytest.approx(F[a, c], abs=1e-6 * abs(F).max())
+                d = np.zeros((1, 3))
+                d[0, c] = h
+                u = u0.copy()
+                u[a] = _rotate(u0[a:a + 1], d)[0]
+                atoms.arrays["director"][:] = u
+                ep = energy(atoms)
+                u[a] = _rotate(u0[a:a + 1], -d)[0]
+                atoms.arrays["director"][:] = u
+                em = energy(atoms)
+                atoms.arrays["director"][:] = u0
+                assert -(ep - em) / (2 * h) == pytest.approx(T[a, c], abs=1e-6 * abs(F).max())

@@ -30,7 +30,8 @@ def test_dict_round_trip():
     assert q == p
     assert set(p.to_dict()) == {"R", "Rc", "Lmax", "E0", "Ec", "eta0", "gamma0",
                                 "gamma_spread", "noise_force", "noise_torque", "gamma_cg",
-                                "Sigma0", "adhesion_width", "eta1", "E1", "Sigma1"}
+                                "Sigma0", "adhesion_width", "eta1", "E1", "Sigma1",
+                                "closest_point_eps"}
 
 
 @pytest.mark.parametrize("kw, msg", [

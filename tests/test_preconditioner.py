@@ -9,6 +9,7 @@ from asefilm import BiofilmCalculator, Parameters, make_cells, scenes
 from asefilm.integrators import ImplicitDynamics, _rotate
 from asefilm.kernels import cellgel as CG
 from asefilm.kernels.hessian import cellgel_jacobians
+from asefilm.reference import hertz_reference, regularised_closest_points_reference
 
 P = Parameters()
 
@@ -38,21 +39,30 @@ def test_cell_cell_jacobian_is_the_force_direction_and_k_the_hertz_stiffness(gap
     T = atoms.calc.get_property("torques", atoms)
     i, j, k, Ji, Jj = atoms.calc.contact_jacobians(atoms)["cell_cell"]
     assert list(i) == [0] and list(j) == [1]
-    f = np.linalg.norm(F[0])
+    # U'(delta) at the regularised distance sqrt(G) (its own minimisation)
+    x, u, L = atoms.positions, atoms.arrays["director"], atoms.arrays["length"]
+    G = regularised_closest_points_reference(x[0], u[0], L[0] / 2, x[1], u[1], L[1] / 2,
+                                             P.closest_point_eps)[2]
+    f = hertz_reference(2 * P.R - math.sqrt(G), P.E0, P.Ec, P.R, P.Rc)[1]
     # F_i = -U'(delta) d delta/dx_i, M_i = -U'(delta) d delta/dtheta_i, for each rod
     np.testing.assert_allclose(Ji[0], -np.concatenate([F[0], T[0]]) / f, atol=1e-12)
     np.testing.assert_allclose(Jj[0], -np.concatenate([F[1], T[1]]) / f, atol=1e-12)
-    # k = dF/d delta: move rod 2 towards rod 1 along the normal, delta grows by eps
-    e = F[0] / f
+    # k = dU'/d delta: move rod 2 towards rod 1 along the normal; U' = |F| sqrt(G)/|p_i - p_j|
+    e = F[0] / np.linalg.norm(F[0])
     eps = 1e-6
 
     def force(shift):
         a = atoms.copy()
         a.calc = BiofilmCalculator(P)
         a.positions[1] += shift * e
-        return np.linalg.norm(a.get_forces()[0])
+        y = a.positions
+        s, t, G = regularised_closest_points_reference(y[0], u[0], L[0] / 2, y[1], u[1],
+                                                       L[1] / 2, P.closest_point_eps)
+        d = np.linalg.norm(y[0] + s * u[0] - y[1] - t * u[1])
+        return np.linalg.norm(a.get_forces()[0]) * math.sqrt(G) / d, 2 * P.R - math.sqrt(G)
 
-    kfd = (force(eps) - force(-eps)) / (2 * eps)
+    (fp, dp), (fm, dm) = force(eps), force(-eps)
+    kfd = (fp - fm) / (dp - dm)
     # central difference of F(delta) ~ delta^(3/2): error eps^2 F''' ~ 1e-9 relative
     assert k[0] == pytest.approx(kfd, rel=1e-6)
 

@@ -577,9 +577,9 @@ def degenerate_rods(seed, n=12):
     return np.array(X), np.array(U), np.array(L)
 
 
-def _rods(X, U, L):
-    a = make_cells(X, U, L, P)
-    a.calc = BiofilmCalculator(P)
+def _rods(X, U, L, params=P):
+    a = make_cells(X, U, L, params)
+    a.calc = BiofilmCalculator(params)
     c = a.calc
     return (c.get_property("energies", a), c.get_property("forces", a),
             c.get_property("torques", a), c.get_property("virials", a),
@@ -591,10 +591,13 @@ def _axial(W):
                      W[..., 0, 1] - W[..., 1, 0]], -1)
 
 
+@pytest.mark.parametrize("eps", [0.0, P.closest_point_eps])
 @pytest.mark.parametrize("seed", range(6))
-def test_fuzz_cell_cell_degenerate_configurations(seed):
+def test_fuzz_cell_cell_degenerate_configurations(seed, eps):
+    """With the paper's closest points (eps = 0) and the regularised ones."""
     X, U, L = degenerate_rods(seed)
-    E, F, T, W, K = _rods(X, U, L)
+    prm = P.replace(closest_point_eps=eps)
+    E, F, T, W, K = _rods(X, U, L, prm)
     for a in (E, F, T, W, K):
         assert np.all(np.isfinite(a))
     assert np.all(E >= 0) and np.all(K >= 0)
@@ -609,16 +612,20 @@ def test_fuzz_cell_cell_degenerate_configurations(seed):
     np.testing.assert_allclose(np.einsum("ij,ij->i", T, U), 0, atol=1e-14 * sc * n)
     np.testing.assert_allclose(T[L == 0], 0, atol=0)
     # the brute-force reference (its own closest points, the same fallback normal)
-    Er, Fr, Tr, Wr = cellcell_reference(X, U, L, P)
+    Er, Fr, Tr, Wr = cellcell_reference(X, U, L, prm)
     assert E.sum() == pytest.approx(Er, rel=1e-13)
-    np.testing.assert_allclose(F, Fr, atol=1e-11 * sc)
-    np.testing.assert_allclose(T, Tr, atol=1e-11 * sc)
-    np.testing.assert_allclose(W, Wr, atol=1e-11 * sc)
+    # regularised: a coaxial twin's force is F |p_i - p_j|/sqrt(G) with
+    # |p_i - p_j| = 0.3 - (s - t) ~ 0.3 eps from a 2x2 solve of condition
+    # 2/eps: relative round-off (2/eps) eps_mach 0.3/(0.3 eps) ~ 1e-5 of it
+    tol = 1e-11 if eps == 0 else 4.0 / eps**2 * np.finfo(float).eps
+    np.testing.assert_allclose(F, Fr, atol=tol * sc)
+    np.testing.assert_allclose(T, Tr, atol=tol * sc)
+    np.testing.assert_allclose(W, Wr, atol=tol * sc)
     # energies do not depend on the agents' order or on the sign of a director
     rng = np.random.default_rng(seed)
     perm = rng.permutation(n)
     flip = np.where(rng.random(n) < 0.5, -1.0, 1.0)[:, None]
-    E2 = _rods(X[perm], U[perm] * flip[perm], L[perm])[0]
+    E2 = _rods(X[perm], U[perm] * flip[perm], L[perm], prm)[0]
     np.testing.assert_allclose(E2, E[perm], rtol=1e-12, atol=1e-12 * E.max())
 
 

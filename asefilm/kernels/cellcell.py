@@ -6,7 +6,9 @@ torque, energy, stiffness: one cache line, where four separate arrays cost
 four), and the buffers are summed into the results.  The Hertz law, its
 stiffness and the shared square roots are evaluated once per contact
 (:func:`_hertz_efk`, the same expressions as :mod:`.hertz`), the closest
-points without unpredictable branches (:func:`segment_closest_minmax`).
+points without unpredictable branches (:func:`segment_closest_minmax`),
+regularised where the rods are nearly parallel
+(:func:`segment_closest_regularised`).
 """
 import math
 
@@ -51,6 +53,83 @@ def segment_closest_minmax(cix, ciy, ciz, nix, niy, niz, hi,
 
 
 @njit(**JIT)
+def _gap2(s, t, b, c, f, eps):
+    """``G(s, t) - |c_i - c_j|^2`` of :func:`segment_closest_regularised`
+    (to compare the edges' candidates)."""
+    return (1.0 + eps) * (s * s + t * t) - 2.0 * b * s * t + 2.0 * c * s - 2.0 * f * t
+
+
+@njit(**JIT)
+def segment_closest_regularised(cix, ciy, ciz, nix, niy, niz, hi,
+                                cjx, cjy, cjz, njx, njy, njz, hj, eps):
+    """The minimiser ``(s, t)`` over ``|s| <= hi, |t| <= hj`` of
+
+        G(s, t) = |c_i + s n_i - c_j - t n_j|^2 + eps (s^2 + t^2)
+
+    (the contact distance of two rods is ``sqrt(G)``, evaluated by the
+    caller from the vector ``p_i - p_j``: ``|c_i - c_j|^2 + ...`` would cancel).
+
+    Without ``eps`` the closest points of two nearly parallel segments are
+    ill-conditioned: their position along the rods goes like
+    ``1/(1 - (n_i.n_j)^2) ~ 1/theta^2``, so at a relative angle of 5e-5 rad
+    (daughters inherit the mother's director and stay that parallel in a
+    stiff gel) a displacement of 1e-4 um sweeps the contact point from one
+    end of a rod to the other and its torque by the force times the rod
+    length.  ``eps`` bounds that sensitivity by ``1/eps``; ``G`` is a strictly
+    convex quadratic, so the minimiser is unique and continuous and, by the
+    envelope theorem, ``grad sqrt(G)`` is ``(p_i - p_j)/sqrt(G)`` at fixed
+    ``(s, t)``: forces and torques stay exact derivatives of the energy.
+    ``sqrt(G)`` exceeds the true distance by at most ``eps (hi^2 + hj^2) /
+    (2 d)``.  ``eps = 0`` (or a determinant below 1e-10) is the unregularised
+    :func:`segment_closest_minmax`.
+
+    The minimiser is the stationary point if it lies in the box, else the
+    best of the four edges, each a one-dimensional quadratic minimised by a
+    clamp (exact for a convex quadratic on a box).
+    """
+    rx = cix - cjx
+    ry = ciy - cjy
+    rz = ciz - cjz
+    b = nix * njx + niy * njy + niz * njz
+    c = nix * rx + niy * ry + niz * rz
+    f = njx * rx + njy * ry + njz * rz
+    a = 1.0 + eps
+    det = a * a - b * b
+    if eps <= 0.0 or det <= 1e-10:
+        return segment_closest_minmax(cix, ciy, ciz, nix, niy, niz, hi,
+                                      cjx, cjy, cjz, njx, njy, njz, hj)
+    s = (b * f - a * c) / det
+    t = (a * f - b * c) / det
+    if (abs(s) <= hi) & (abs(t) <= hj):
+        return s, t
+    # the four edges s = +-hi, t = +-hj; keep the lowest G (selects, no branches)
+    bs = hi
+    bt = min(max((f + b * hi) / a, -hj), hj)
+    best = _gap2(bs, bt, b, c, f, eps)
+    s1 = -hi
+    t1 = min(max((f - b * hi) / a, -hj), hj)
+    v = _gap2(s1, t1, b, c, f, eps)
+    lower = v < best
+    bs = s1 if lower else bs
+    bt = t1 if lower else bt
+    best = v if lower else best
+    t1 = hj
+    s1 = min(max((b * hj - c) / a, -hi), hi)
+    v = _gap2(s1, t1, b, c, f, eps)
+    lower = v < best
+    bs = s1 if lower else bs
+    bt = t1 if lower else bt
+    best = v if lower else best
+    t1 = -hj
+    s1 = min(max((-b * hj - c) / a, -hi), hi)
+    v = _gap2(s1, t1, b, c, f, eps)
+    lower = v < best
+    bs = s1 if lower else bs
+    bt = t1 if lower else bt
+    return bs, bt
+
+
+@njit(**JIT)
 def _hertz_efk(delta, A, B, delta_c, sqrt_dc):
     """Energy (pN um), force (pN) and stiffness ``dF/d delta`` (pN/um) of the
     shell/core law of :func:`.hertz.hertz_shell_core` at ``delta > 0``, the
@@ -66,7 +145,7 @@ def _hertz_efk(delta, A, B, delta_c, sqrt_dc):
 
 
 @dual
-def cellcell_forces(x, u, h, r, A, B, delta_c, offsets, nbr, bounds, want_virial):
+def cellcell_forces(x, u, h, r, A, B, delta_c, eps, offsets, nbr, bounds, want_virial):
     """Forces, torques, per-agent energies and virials of rod-rod contacts.
 
     Parameters
@@ -79,6 +158,11 @@ def cellcell_forces(x, u, h, r, A, B, delta_c, offsets, nbr, bounds, want_virial
         ``E0 sqrt(R)`` and ``Ec sqrt(R)`` (pN um^-5/2 ... see :mod:`.hertz`).
     delta_c : float, um
         Shell thickness ``R - Rc`` where the law switches.
+    eps : float
+        Regularisation of the closest points
+        (:func:`segment_closest_regularised`): the contact distance is
+        ``d = sqrt(G)``, the force ``F(delta) (p_i - p_j)/d`` at the
+        regularised closest points ``p_i, p_j``.
     offsets, nbr : CSR half list (:func:`.neighbors.build_half_list`).
     bounds : (nchunks+1,) int64
         Agent ranges worked on by one thread each, with private buffers.
@@ -116,9 +200,9 @@ def cellcell_forces(x, u, h, r, A, B, delta_c, offsets, nbr, bounds, want_virial
             ri = r[i]
             for k in range(offsets[i], offsets[i + 1]):
                 j = nbr[k]
-                s, t = segment_closest_minmax(xi0, xi1, xi2, ui0, ui1, ui2, hi,
+                s, t = segment_closest_regularised(xi0, xi1, xi2, ui0, ui1, ui2, hi,
                                               x[j, 0], x[j, 1], x[j, 2], u[j, 0], u[j, 1], u[j, 2],
-                                              h[j])
+                                              h[j], eps)
                 aix = s * ui0
                 aiy = s * ui1
                 aiz = s * ui2
@@ -128,14 +212,15 @@ def cellcell_forces(x, u, h, r, A, B, delta_c, offsets, nbr, bounds, want_virial
                 dx = (xi0 + aix) - (x[j, 0] + ajx)
                 dy = (xi1 + aiy) - (x[j, 1] + ajy)
                 dz = (xi2 + aiz) - (x[j, 2] + ajz)
-                dist = math.sqrt(dx * dx + dy * dy + dz * dz)
+                d2 = dx * dx + dy * dy + dz * dz
+                dist = math.sqrt(d2 + eps * (s * s + t * t))
                 delta = ri + r[j] - dist
                 if delta <= 0.0:
                     continue
                 e, f, kn = _hertz_efk(delta, A, B, delta_c, sqrt_dc)
                 nc += 1
                 inv = 1.0 / max(dist, 1e-3)  # for the geometric stiffness
-                if dist > 1e-12:
+                if d2 > 1e-24:
                     inv_d = 1.0 / dist
                     ex = dx * inv_d
                     ey = dy * inv_d

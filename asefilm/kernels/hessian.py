@@ -21,7 +21,7 @@ import math
 import numpy as np
 
 from .._numba import JIT, njit
-from .cellcell import segment_closest_minmax
+from .cellcell import segment_closest_regularised
 from .geometry import fallback_normal
 from .hertz import hertz_stiffness
 
@@ -39,12 +39,14 @@ def _rod_jacobian(J, c, sign, a, ex, ey, ez):
 
 
 @njit(**JIT)
-def cellcell_jacobians(x, u, h, r, A, B, delta_c, offsets, nbr):
+def cellcell_jacobians(x, u, h, r, A, B, delta_c, eps, offsets, nbr):
     """Rod-rod contacts of a half list: ``(i, j, k, Ji, Jj)``.
 
     ``i, j`` (M,) int64 the rods, ``k`` (M,) pN/um the stiffness
     ``dF/d delta`` of eq. (1), ``Ji, Jj`` (M, 6) the gradients of the
-    overlap with respect to ``(x, theta)`` of each rod.
+    overlap with respect to ``(x, theta)`` of each rod, at the regularised
+    closest points of :func:`.cellcell.cellcell_forces` (``e = (p_i -
+    p_j)/sqrt(G)``, as there).
     """
     m = nbr.shape[0]
     ii = np.empty(m, np.int64)
@@ -56,19 +58,21 @@ def cellcell_jacobians(x, u, h, r, A, B, delta_c, offsets, nbr):
     for i in range(x.shape[0]):
         for q in range(offsets[i], offsets[i + 1]):
             j = nbr[q]
-            s, t = segment_closest_minmax(x[i, 0], x[i, 1], x[i, 2], u[i, 0], u[i, 1], u[i, 2],
-                                          h[i], x[j, 0], x[j, 1], x[j, 2],
-                                          u[j, 0], u[j, 1], u[j, 2], h[j])
+            s, t = segment_closest_regularised(x[i, 0], x[i, 1], x[i, 2],
+                                                  u[i, 0], u[i, 1], u[i, 2], h[i],
+                                                  x[j, 0], x[j, 1], x[j, 2],
+                                                  u[j, 0], u[j, 1], u[j, 2], h[j], eps)
             a = (s * u[i, 0], s * u[i, 1], s * u[i, 2])
             b = (t * u[j, 0], t * u[j, 1], t * u[j, 2])
             dx = x[i, 0] + a[0] - x[j, 0] - b[0]
             dy = x[i, 1] + a[1] - x[j, 1] - b[1]
             dz = x[i, 2] + a[2] - x[j, 2] - b[2]
-            dist = math.sqrt(dx * dx + dy * dy + dz * dz)
+            d2 = dx * dx + dy * dy + dz * dz
+            dist = math.sqrt(d2 + eps * (s * s + t * t))
             delta = r[i] + r[j] - dist
             if delta <= 0.0:
                 continue
-            if dist > 1e-12:
+            if d2 > 1e-24:
                 ex, ey, ez = dx / dist, dy / dist, dz / dist
             else:
                 ex, ey, ez = fallback_normal(u[i, 0], u[i, 1], u[i, 2],
