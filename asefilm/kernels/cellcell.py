@@ -53,13 +53,6 @@ def segment_closest_minmax(cix, ciy, ciz, nix, niy, niz, hi,
 
 
 @njit(**JIT)
-def _gap2(s, t, b, c, f, eps):
-    """``G(s, t) - |c_i - c_j|^2`` of :func:`segment_closest_regularised`
-    (to compare the edges' candidates)."""
-    return (1.0 + eps) * (s * s + t * t) - 2.0 * b * s * t + 2.0 * c * s - 2.0 * f * t
-
-
-@njit(**JIT)
 def segment_closest_regularised(cix, ciy, ciz, nix, niy, niz, hi,
                                 cjx, cjy, cjz, njx, njy, njz, hj, eps):
     """The minimiser ``(s, t)`` over ``|s| <= hi, |t| <= hj`` of
@@ -83,9 +76,13 @@ def segment_closest_regularised(cix, ciy, ciz, nix, niy, niz, hi,
     (2 d)``.  ``eps = 0`` (or a determinant below 1e-10) is the unregularised
     :func:`segment_closest_minmax`.
 
-    The minimiser is the stationary point if it lies in the box, else the
-    best of the four edges, each a one-dimensional quadratic minimised by a
-    clamp (exact for a convex quadratic on a box).
+    The minimiser, as there: ``s`` of the unconstrained minimum clamped,
+    the best ``t`` for it clamped, and if that clamp acted the best ``s`` for
+    that ``t`` clamped.  Exact for any strictly convex quadratic on a box:
+    ``(s0, t(s0))`` minimises ``G`` over the strip ``|s| <= hi``; if ``t(s0)``
+    is outside ``|t| <= hj``, the segment from any point of the box to it
+    crosses the violated edge, where ``G`` is no larger (convexity), so the
+    minimum lies on that edge.
     """
     rx = cix - cjx
     ry = ciy - cjy
@@ -98,35 +95,13 @@ def segment_closest_regularised(cix, ciy, ciz, nix, niy, niz, hi,
     if eps <= 0.0 or det <= 1e-10:
         return segment_closest_minmax(cix, ciy, ciz, nix, niy, niz, hi,
                                       cjx, cjy, cjz, njx, njy, njz, hj)
-    s = (b * f - a * c) / det
-    t = (a * f - b * c) / det
-    if (abs(s) <= hi) & (abs(t) <= hj):
-        return s, t
-    # the four edges s = +-hi, t = +-hj; keep the lowest G (selects, no branches)
-    bs = hi
-    bt = min(max((f + b * hi) / a, -hj), hj)
-    best = _gap2(bs, bt, b, c, f, eps)
-    s1 = -hi
-    t1 = min(max((f - b * hi) / a, -hj), hj)
-    v = _gap2(s1, t1, b, c, f, eps)
-    lower = v < best
-    bs = s1 if lower else bs
-    bt = t1 if lower else bt
-    best = v if lower else best
-    t1 = hj
-    s1 = min(max((b * hj - c) / a, -hi), hi)
-    v = _gap2(s1, t1, b, c, f, eps)
-    lower = v < best
-    bs = s1 if lower else bs
-    bt = t1 if lower else bt
-    best = v if lower else best
-    t1 = -hj
-    s1 = min(max((-b * hj - c) / a, -hi), hi)
-    v = _gap2(s1, t1, b, c, f, eps)
-    lower = v < best
-    bs = s1 if lower else bs
-    bt = t1 if lower else bt
-    return bs, bt
+    ia = 1.0 / a
+    s = min(max((b * f - a * c) / det, -hi), hi)
+    t = (f + b * s) * ia
+    tc = min(max(t, -hj), hj)
+    s2 = min(max((b * tc - c) * ia, -hi), hi)
+    out = (t < -hj) | (t > hj)
+    return (s2 if out else s), tc
 
 
 @njit(**JIT)
