@@ -461,14 +461,15 @@ class ImplicitDynamics(_Scheme):
         evaluations, and in a 10 um G-II box (10 kPa) S, p, tau_eq
         1.6, 1.3 and 2.1 % as 1e-2 pN did (1.6, 1.3, 2.0 %) with 51 % fewer;
         3 pN put p and tau_eq 4.1 and 2.5 % off (at the noise of two seeds)
-        and 10 pN 22-80 % (``benchmarks/results/accuracy-ftol*.json``).  But
-        the scale benchmark's 36 um box at 100 kPa, at 1 pN, stopped at step
-        1,092 (3.6 h, after 10 cells in half the evaluations of 1e-2 pN): one
-        step halved to 6e-5 s kept a residual of 1.3e4 pN, the closest-point
-        switch of a near-parallel neighbour (contact forces of 10^4 pN there),
-        which the round-off stall test did not catch within 80 iterations; two
-        runs of that box at 1e-2 pN passed.  So the examples and the scale
-        benchmark keep 1e-2 pN until that kink is handled.
+        and 10 pN 22-80 % (``benchmarks/results/accuracy-ftol*.json``); in a
+        300 Pa gel 1 pN gave S, p, tau_eq 3.9, 1.8, 1.5 % against 3.7 (at
+        the noise), 1.5, 1.1 % with 46 % fewer evaluations.  So the examples
+        and the scale benchmark take 1 pN.  It stopped the scale benchmark's
+        36 um box at 100 kPa once (step 1,044, a residual of 3.5e3 pN at
+        dt = 6e-5 s: the sweep of the closest points of nearly parallel
+        rods), which the regularised closest points
+        (:attr:`~asefilm.parameters.Parameters.closest_point_eps`) removed:
+        that box then grew to 24 cells in 20 min without stopping.
     maxiter : int
         L-BFGS iterations per solve; a solve not converged by then is retried
         at half the step.  Default 500, for relaxations at tight ``ftol``

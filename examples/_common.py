@@ -23,10 +23,9 @@ def parser(description, cells=60, gel_extent=16.0, speedup=1e3):
                          "implicit (gel scenes)")
     ap.add_argument("--timestep", type=float, default=30.0,
                     help="step (implicit) or largest step (adaptive), s")
-    ap.add_argument("--ftol", type=float, default=1e-2,
-                    help="residual force of an implicit solve (pN; README: 1 pN is as "
-                         "accurate in small boxes with a third fewer evaluations, but a "
-                         "stiff-gel run at 1 pN stopped on a closest-point kink)")
+    ap.add_argument("--ftol", type=float, default=1.0,
+                    help="residual force of an implicit solve (pN; README: as accurate as "
+                         "1e-2 pN in 0.3-100 kPa gels with 36-46 %% fewer evaluations)")
     ap.add_argument("--maxiter", type=int, default=80,
                     help="implicit: L-BFGS iterations before a solve is retried at half the "
                          "step (README: the same steps as 500 with half the evaluations)")
