@@ -15,7 +15,7 @@ import math
 import numpy as np
 
 from .._numba import JIT, dual, njit, prange
-from .geometry import fallback_normal
+from .geometry import axis_products, fallback_normal
 
 
 @njit(**JIT)
@@ -25,12 +25,7 @@ def segment_closest_minmax(cix, ciy, ciz, nix, niy, niz, hi,
     written as ``min``/``max`` and the choice as a select: the same numbers
     bit for bit, without the branches that random orientations make
     unpredictable (twice as fast on dense colonies)."""
-    rx = cix - cjx
-    ry = ciy - cjy
-    rz = ciz - cjz
-    b = nix * njx + niy * njy + niz * njz
-    c = nix * rx + niy * ry + niz * rz
-    f = njx * rx + njy * ry + njz * rz
+    b, c, f = axis_products(cix, ciy, ciz, nix, niy, niz, cjx, cjy, cjz, njx, njy, njz)
     den = 1.0 - b * b
     if den > 1e-10:
         s = min(max((b * f - c) / den, -hi), hi)
@@ -84,12 +79,7 @@ def segment_closest_regularised(cix, ciy, ciz, nix, niy, niz, hi,
     crosses the violated edge, where ``G`` is no larger (convexity), so the
     minimum lies on that edge.
     """
-    rx = cix - cjx
-    ry = ciy - cjy
-    rz = ciz - cjz
-    b = nix * njx + niy * njy + niz * njz
-    c = nix * rx + niy * ry + niz * rz
-    f = njx * rx + njy * ry + njz * rz
+    b, c, f = axis_products(cix, ciy, ciz, nix, niy, niz, cjx, cjy, cjz, njx, njy, njz)
     a = 1.0 + eps
     det = a * a - b * b
     if eps <= 0.0 or det <= 1e-10:

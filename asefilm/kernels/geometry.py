@@ -14,6 +14,19 @@ def _clamp(x, lo, hi):
 
 
 @njit(**JIT)
+def axis_products(cix, ciy, ciz, nix, niy, niz, cjx, cjy, cjz, njx, njy, njz):
+    """``(n_i . n_j, n_i . r, n_j . r)`` with ``r = c_i - c_j``: the
+    coefficients of the squared distance of two segments' points."""
+    rx = cix - cjx
+    ry = ciy - cjy
+    rz = ciz - cjz
+    b = nix * njx + niy * njy + niz * njz
+    c = nix * rx + niy * ry + niz * rz
+    f = njx * rx + njy * ry + njz * rz
+    return b, c, f
+
+
+@njit(**JIT)
 def segment_closest(cix, ciy, ciz, nix, niy, niz, hi,
                     cjx, cjy, cjz, njx, njy, njz, hj):
     """Parametric coordinates (s, t) of the closest points of two segments.
@@ -24,12 +37,7 @@ def segment_closest(cix, ciy, ciz, nix, niy, niz, hi,
     points are not unique; the middle of the overlap is returned, which makes
     the contact of exactly parallel rods torque-free by symmetry.
     """
-    rx = cix - cjx
-    ry = ciy - cjy
-    rz = ciz - cjz
-    b = nix * njx + niy * njy + niz * njz
-    c = nix * rx + niy * ry + niz * rz
-    f = njx * rx + njy * ry + njz * rz
+    b, c, f = axis_products(cix, ciy, ciz, nix, niy, niz, cjx, cjy, cjz, njx, njy, njz)
     den = 1.0 - b * b
     if den > 1e-10:
         s = _clamp((b * f - c) / den, -hi, hi)
