@@ -43,10 +43,13 @@ class BiofilmCalculator(Calculator):
 
     Terms (only those listed in ``terms`` are ever evaluated):
 
-    * ``cell_cell``: each pair of cells whose centre segments come closer
-      than ``2R`` repels along the line of closest approach with the force of
-      eq. (1), applied at the closest points, so that the moment about each
-      centre is eq. (2);
+    * ``cell_cell``: each pair of cells whose regularised segment distance
+      ``d = sqrt(G)`` (:attr:`Parameters.closest_point_eps
+      <asefilm.parameters.Parameters.closest_point_eps>`,
+      :func:`asefilm.kernels.cellcell.segment_closest_regularised`) is below
+      ``2R`` repels with the force of eq. (1) at the overlap ``2R - d``,
+      along ``(p_i - p_j)/d`` and applied at the closest points ``p_i, p_j``,
+      so that the moment about each centre is eq. (2);
     * ``cell_gel``: a sphere against the closest point of a rod's segment
       (side or cap), Hertz with ``R_eq`` and adhesion ``pi a^2 gamma_cg``,
       eq. (3)-(6) (:mod:`asefilm.kernels.cellgel`);

@@ -494,6 +494,7 @@ class H5MDWriter:
             check_layout(f, path)
             par = f["parameters"]
             stored = json.loads(_json_attr(par, "model"))
+            stored.setdefault("closest_point_eps", 0.0)  # as _parameters
             mine = self.dyn.params.to_dict()
             diff = sorted(k for k in set(stored) | set(mine) if stored.get(k) != mine.get(k))
             if diff:
@@ -716,7 +717,10 @@ def _parameters(f, path):
     if "parameters" not in f or "model" not in f["parameters"].attrs:
         raise TrajectoryError(f"{path}: /parameters has no 'model' attribute "
                               f"(JSON of asefilm.Parameters.to_dict())")
-    return Parameters.from_dict(json.loads(_json_attr(f["parameters"], "model")))
+    model = json.loads(_json_attr(f["parameters"], "model"))
+    # files written before the regularised closest points ran the paper's
+    model.setdefault("closest_point_eps", 0.0)
+    return Parameters.from_dict(model)
 
 
 def read_frame(path, k=-1, *, stress=False) -> Atoms:

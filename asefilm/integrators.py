@@ -89,6 +89,12 @@ def _lbfgs(fun, y, gtol, maxiter, m=LBFGS_MEMORY, fnoise=0.0, maxfar=3, start=No
            precond=None):
     """Minimise ``fun`` from ``y`` by L-BFGS with a backtracking Armijo line search.
 
+    A rejected trial step ``t`` is followed by the minimum of the quadratic
+    through ``f``, the slope and the trial's ``f``, kept within ``[0.1 t,
+    0.5 t]`` (halving where the rise is round-off): a step far too long along
+    a stiff mode (a daughter driven into the hard core after a division) is
+    shortened in a few trials instead of one halving each.
+
     ``fun(y) -> (f, g, res)``; stops as soon as ``res <= gtol`` (the caller's
     residual), after ``maxiter`` iterations, or when not even the steepest
     descent lowers ``f`` within round-off (``stalled``: a minimum at which the
@@ -143,7 +149,14 @@ def _lbfgs(fun, y, gtol, maxiter, m=LBFGS_MEMORY, fnoise=0.0, maxfar=3, start=No
                 nfar = 0
             if f1 <= f + 1e-4 * t * slope + fnoise or res1 <= gtol:
                 break
-            t *= 0.5
+            # the minimum of the quadratic through f, slope and f1, kept
+            # within [0.1 t, 0.5 t] (safeguarded quadratic backtracking);
+            # halving where f1 - f is round-off (or f1 is not finite)
+            curv = f1 - f - slope * t
+            if f1 - f > 10.0 * fnoise and curv > 0:
+                t = min(max(-slope * t * t / (2.0 * curv), 0.1 * t), 0.5 * t)
+            else:
+                t *= 0.5
         else:
             if count:  # retry once along the steepest descent
                 count = 0
@@ -410,7 +423,8 @@ class ImplicitDynamics(_Scheme):
     (``J_l`` the left Jacobian of SO(3), ``M`` the calculator's torque at the
     rotated state); the spin component along ``u_n`` carries the drag only.
     ``Phi`` is minimised by L-BFGS (:func:`_lbfgs`: ``memory`` pairs, backtracking
-    Armijo line search, every iterate lowers ``Phi``) in variables scaled by
+    Armijo line search by safeguarded quadratic interpolation, every iterate
+    lowers ``Phi``) in variables scaled by
     ``sqrt(diag(Z)/dt + K)`` (``K`` the calculator's contact stiffness of
     each agent, times ``L^2/12`` for rotations: a Jacobi scaling, so that a
     cell in a hard-core contact and a free gel sphere both see a Hessian of
@@ -465,9 +479,9 @@ class ImplicitDynamics(_Scheme):
         300 Pa gel 1 pN gave S, p, tau_eq 3.9, 1.8, 1.5 % against 3.7 (at
         the noise), 1.5, 1.1 % with 46 % fewer evaluations.  So the examples
         and the scale benchmark take 1 pN.  It stopped the scale benchmark's
-        36 um box at 100 kPa once (step 1,044, a residual of 3.5e3 pN at
-        dt = 6e-5 s: the sweep of the closest points of nearly parallel
-        rods), which the regularised closest points
+        36 um box at 100 kPa twice (steps 1,092 and 1,044, residuals of
+        1.3e4 and 3.5e3 pN at dt = 6e-5 s: the sweep of the closest points of
+        nearly parallel rods), which the regularised closest points
         (:attr:`~asefilm.parameters.Parameters.closest_point_eps`) removed:
         that box then grew to 24 cells in 20 min without stopping.
     maxiter : int

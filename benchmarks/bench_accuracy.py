@@ -706,6 +706,7 @@ def main(argv=None):
         "machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
                     "numba_threads": numba.get_num_threads(), "python": platform.python_version()},
         "asefilm_version": asefilm.__version__,
+        "model": asefilm.Parameters().to_dict(),  # the scenes' defaults
         "scene": a.scene, "cells": a.cells, "gel_extent_um": a.gel_extent if a.scene != "free"
         else None, "E_gel_Pa": a.E_gel if a.scene != "free" else None, "seeds": seeds,
         "sample_interval_s": a.sample_interval, "grid_s": grid.tolist(),

@@ -92,6 +92,7 @@ def run(cells, gel_extent, E_gel, timestep, ftol, speedup, seed, max_wall, repor
                 gyration_radius_um=rg, boundary_error_estimate=box_err,
                 far_field=far_field or 0.0, far_field_boundary=boundary,
                 far_field_error=ff_err,
+                closest_point_eps=atoms.calc.params.closest_point_eps,
                 active_gel=int(np.sum(~atoms.arrays["anchored"][:ngel])),
                 progress=log)
 

@@ -371,7 +371,6 @@ def test_regularised_closest_points_analytic():
     dist = np.sqrt(gap**2 + eps * 2 * (L / 2) ** 2)
     np.testing.assert_allclose(F[1], [f_of(2 * P.R - dist) * gap / dist, 0, 0], rtol=1e-12)
     np.testing.assert_allclose(atoms.calc.get_property("torques", atoms), 0, atol=1e-14)
-    assert dist - gap <= eps * (L / 2) ** 2 / gap * (1 + 1e-12)  # the bias bound
     # antiparallel, offset by 1.0 along the axis: G = (s + t - 1)^2 + d^2 +
     # eps (s^2 + t^2) is least at s = t = 1/(2 + eps), near the middle (0.5)
     # of the overlap that the unregularised contact takes

@@ -213,6 +213,20 @@ def test_h5md_structure(traj):
     assert read_parameters(traj.p32) == Parameters()
 
 
+def test_files_without_the_closest_point_regularisation_read_with_zero(traj, tmp_path):
+    """Trajectories written before ``closest_point_eps`` existed ran the
+    paper's closest points: they read back with 0, not the new default."""
+    import shutil
+    old = tmp_path / "old.h5"
+    shutil.copy(traj.p32, old)
+    with h5py.File(old, "r+") as f:
+        model = json.loads(f["parameters"].attrs["model"])
+        del model["closest_point_eps"]
+        f["parameters"].attrs["model"] = json.dumps(model)
+    assert read_parameters(old) == Parameters(closest_point_eps=0.0)
+    assert read_parameters(traj.p32).closest_point_eps == Parameters().closest_point_eps
+
+
 def test_observables_match_stress(traj):
     with h5py.File(traj.p64, "r") as f:
         o = f["observables"]

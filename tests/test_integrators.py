@@ -385,3 +385,25 @@ def test_retried_implicit_steps_undo_growth_and_divisions():
     for _ in range(dyn.ndivisions):
         ref.normal(size=2)
     assert ref.bit_generator.state == growth.rng.bit_generator.state
+
+
+def test_lbfgs_backtracks_by_the_quadratic_model():
+    """A first step 1e4x too long along a stiff axis: the safeguarded
+    quadratic backtracking (at most a tenth per trial) reaches the Armijo
+    point in 5 trials, where halving needs 14 (t ~ 1e-4 = 2^-13.3)."""
+    from asefilm.integrators import _lbfgs
+    A = np.array([1.0, 1e4])
+    calls = []
+
+    def fun(y):
+        calls.append(y.copy())
+        g = A * y
+        return 0.5 * float(y @ g), g, float(np.abs(g).max())
+
+    y0 = np.array([1.0, 1.0])
+    y, res, nit, stalled = _lbfgs(fun, y0, 1e-12, 1)
+    assert nit == 1 and not stalled
+    assert len(calls) - 1 == 5
+    # the trials t = 1, 0.1, 0.01, 1e-3 (each clamped at a tenth) and 1e-4,
+    # which lands within 1e-8 of the stiff axis's minimum
+    np.testing.assert_allclose(y, [1.0 - 1e-4, 0.0], atol=1e-7)

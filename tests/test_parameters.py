@@ -34,6 +34,18 @@ def test_dict_round_trip():
                                 "closest_point_eps"}
 
 
+def test_closest_point_eps_is_zero_or_at_least_1e_9():
+    assert Parameters(closest_point_eps=0.0).closest_point_eps == 0.0
+    assert Parameters(closest_point_eps=1e-9).closest_point_eps == 1e-9
+    with pytest.raises(ParameterError, match=r"closest_point_eps = 1e-10 must be 0 .* or in "
+                                             r"\[1e-9, 1e-2\]"):
+        Parameters(closest_point_eps=1e-10)
+    with pytest.raises(ParameterError, match="closest_point_eps"):
+        Parameters(closest_point_eps=-1e-5)
+    with pytest.raises(ParameterError, match="closest_point_eps"):
+        Parameters(closest_point_eps=0.1)
+
+
 @pytest.mark.parametrize("kw, msg", [
     ({"R": -1.0}, "Parameters.R (cell radius, um) = -1.0 is outside the allowed range (0.0, inf)"),
     ({"E0": float("nan")}, "Parameters.E0 must be finite, got nan"),

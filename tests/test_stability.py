@@ -614,13 +614,9 @@ def test_fuzz_cell_cell_degenerate_configurations(seed, eps):
     # the brute-force reference (its own closest points, the same fallback normal)
     Er, Fr, Tr, Wr = cellcell_reference(X, U, L, prm)
     assert E.sum() == pytest.approx(Er, rel=1e-13)
-    # regularised: a coaxial twin's force is F |p_i - p_j|/sqrt(G) with
-    # |p_i - p_j| = 0.3 - (s - t) ~ 0.3 eps from a 2x2 solve of condition
-    # 2/eps: relative round-off (2/eps) eps_mach 0.3/(0.3 eps) ~ 1e-5 of it
-    tol = 1e-11 if eps == 0 else 4.0 / eps**2 * np.finfo(float).eps
-    np.testing.assert_allclose(F, Fr, atol=tol * sc)
-    np.testing.assert_allclose(T, Tr, atol=tol * sc)
-    np.testing.assert_allclose(W, Wr, atol=tol * sc)
+    np.testing.assert_allclose(F, Fr, atol=1e-11 * sc)
+    np.testing.assert_allclose(T, Tr, atol=1e-11 * sc)
+    np.testing.assert_allclose(W, Wr, atol=1e-11 * sc)
     # energies do not depend on the agents' order or on the sign of a director
     rng = np.random.default_rng(seed)
     perm = rng.permutation(n)
