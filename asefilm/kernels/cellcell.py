@@ -7,8 +7,8 @@ four), and the buffers are summed into the results.  The Hertz law, its
 stiffness and the shared square roots are evaluated once per contact
 (:func:`_hertz_efk`, the same expressions as :mod:`.hertz`), the closest
 points without unpredictable branches (:func:`segment_closest_minmax`),
-regularised where the rods are nearly parallel
-(:func:`segment_closest_regularised`).
+regularised (:func:`segment_closest_regularised`, which matters where rods
+are nearly parallel).
 """
 import math
 
