@@ -168,7 +168,7 @@ class Parameters(RangeChecked):
         1e-5 bounds that sensitivity by 1e5 and lengthens a contact
         distance by at most ``eps (h_i^2 + h_j^2)/(2 d)``, 3e-5 um at the
         division length (1e-4 of the shell); 0 is the paper's closest points;
-        allowed 0 or [1e-9, 1e-2].  Where the centre lines nearly meet
+        allowed 0 or [1e-9, 1e-2).  Where the centre lines nearly meet
         (``|p_i - p_j| < sqrt(eps (s^2 + t^2))``, ~3e-3 um, far inside the
         hard core) the regularised repulsion falls to ``F |p_i - p_j|/d``;
         exactly there (``|p_i - p_j| < 1e-12`` um) the force is ``F`` along
@@ -218,7 +218,7 @@ class Parameters(RangeChecked):
         if 0.0 < self.closest_point_eps < 1e-9:
             raise ParameterError(
                 f"Parameters.closest_point_eps = {self.closest_point_eps!r} must be 0 (the "
-                f"paper's closest points) or in [1e-9, 1e-2] (below 1e-9 the regularised "
+                f"paper's closest points) or in [1e-9, 1e-2) (below 1e-9 the regularised "
                 f"problem of parallel rods is singular to round-off)")
         if not self.Ec >= self.E0:
             raise ParameterError(

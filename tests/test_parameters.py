@@ -38,7 +38,7 @@ def test_closest_point_eps_is_zero_or_at_least_1e_9():
     assert Parameters(closest_point_eps=0.0).closest_point_eps == 0.0
     assert Parameters(closest_point_eps=1e-9).closest_point_eps == 1e-9
     with pytest.raises(ParameterError, match=r"closest_point_eps = 1e-10 must be 0 .* or in "
-                                             r"\[1e-9, 1e-2\]"):
+                                             r"\[1e-9, 1e-2\)"):
         Parameters(closest_point_eps=1e-10)
     with pytest.raises(ParameterError, match="closest_point_eps"):
         Parameters(closest_point_eps=-1e-5)
