@@ -100,9 +100,9 @@ def cellcell_reference(x, u, L, params):
     W = np.zeros((n, 3, 3))
     E = 0.0
     R = params.R
+    eps = params.closest_point_eps
     for i in range(n):
         for j in range(i + 1, n):
-            eps = params.closest_point_eps
             if eps > 0:
                 s, t, _ = regularised_closest_points_reference(
                     x[i], u[i], L[i] / 2, x[j], u[j], L[j] / 2, eps)

@@ -18,6 +18,34 @@ def energy(atoms):
     return atoms.get_potential_energy()
 
 
+def fd_force(atoms, i, a, h):
+    """``-dE/dx_ia`` by central differences of step ``h`` (positions restored)."""
+    x0 = atoms.positions.copy()
+    x = x0.copy()
+    x[i, a] += h
+    atoms.positions = x
+    ep = energy(atoms)
+    x[i, a] -= 2 * h
+    atoms.positions = x
+    em = energy(atoms)
+    atoms.positions = x0
+    return -(ep - em) / (2 * h)
+
+
+def fd_torque(atoms, i, a, h):
+    """``-dE/dtheta_ia`` for a rotation of director ``i`` about axis ``a`` by
+    central differences of angle ``h`` (directors restored)."""
+    u0 = atoms.arrays["director"].copy()
+    out = 0.0
+    for sgn in (1, -1):
+        u = u0.copy()
+        u[i] = rotation_matrix(np.eye(3)[a], sgn * h) @ u0[i]
+        atoms.arrays["director"] = u
+        out -= sgn * energy(atoms) / (2 * h)
+    atoms.arrays["director"] = u0
+    return out
+
+
 def test_dense_configuration_is_nontrivial():
     atoms = dense_rods()
     atoms.get_forces()
@@ -33,20 +61,8 @@ def test_dense_configuration_is_nontrivial():
 def test_forces_are_minus_energy_gradient(seed):
     atoms = dense_rods(seed=seed)
     F = atoms.get_forces()
-    h = 1e-6
-    x0 = atoms.positions.copy()
-    num = np.zeros_like(F)
-    for i in range(len(atoms)):
-        for a in range(3):
-            x = x0.copy()
-            x[i, a] += h
-            atoms.positions = x
-            ep = energy(atoms)
-            x[i, a] -= 2 * h
-            atoms.positions = x
-            em = energy(atoms)
-            num[i, a] = -(ep - em) / (2 * h)
-    atoms.positions = x0
+    num = np.array([[fd_force(atoms, i, a, 1e-6) for a in range(3)]
+                    for i in range(len(atoms))])
     # central differences: error ~ h^2 U''' with U''' ~ A delta^-1/2 at the
     # smallest overlaps, plus round-off eps*U/h; 1e-6 of the largest force covers both
     scale = np.abs(F).max()
@@ -58,18 +74,8 @@ def test_torques_are_minus_energy_derivative_under_rotation(seed):
     atoms = dense_rods(seed=seed)
     T = atoms.calc.get_property("torques", atoms)
     u0 = atoms.arrays["director"].copy()
-    h = 1e-6
-    num = np.zeros_like(T)
-    for i in range(len(atoms)):
-        for a in range(3):
-            axis = np.eye(3)[a]
-            for sgn in (1, -1):
-                u = u0.copy()
-                u[i] = rotation_matrix(axis, sgn * h) @ u0[i]
-                atoms.arrays["director"] = u
-                e = energy(atoms)
-                num[i, a] += -sgn * e / (2 * h)
-    atoms.arrays["director"] = u0
+    num = np.array([[fd_torque(atoms, i, a, 1e-6) for a in range(3)]
+                    for i in range(len(atoms))])
     scale = np.abs(T).max()
     np.testing.assert_allclose(num, T, atol=1e-6 * scale)
     # torques are normal to the directors
@@ -353,8 +359,7 @@ def test_parallel_kernel_matches_serial():
 
 
 def _tilted(theta, axis):
-    from asefilm.integrators import _rotate
-    return _rotate(np.array([[1.0, 0.0, 0.0]]), theta * np.asarray([axis], float))[0]
+    return rotation_matrix(axis, theta) @ np.array([1.0, 0.0, 0.0])
 
 
 def test_regularised_closest_points_analytic():
@@ -413,36 +418,14 @@ def test_near_parallel_forces_and_torques_are_energy_derivatives(theta):
     """Central differences of the energy against forces and torques for
     nearly parallel rods in contact, tilted in and out of their plane, offset
     along their axes (the regularised closest points)."""
-    from asefilm.integrators import _rotate
     rng = np.random.default_rng(int(theta * 1e9) % 1000)
     for axis in ([0, 0, 1], [0, 1, 0], [0.3, 0.5, 0.8]):
         atoms = pair([rng.uniform(-1, 1), 1.25, rng.uniform(-0.1, 0.1)], [1, 0, 0],
                      _tilted(theta, axis), 2.0, 2.5)
         F = atoms.get_forces()
         T = atoms.calc.get_property("torques", atoms)
-        h = 1e-7
-        x0 = atoms.positions.copy()
-        u0 = atoms.arrays["director"].copy()
+        tol = 1e-6 * abs(F).max()  # O(h^2 U''') + round-off U eps_mach / h ~ 1e-7 pN
         for a in range(2):
             for c in range(3):
-                x = x0.copy()
-                x[a, c] += h
-                atoms.positions = x
-                ep = energy(atoms)
-                x[a, c] -= 2 * h
-                atoms.positions = x
-                em = energy(atoms)
-                atoms.positions = x0
-                # O(h^2 U''') + round-off U eps_mach / h, U ~ 10 pN um: 1e-7 pN
-                assert -(ep - em) / (2 * h) == pytest.approx(F[a, c], abs=1e-6 * abs(F).max())
-                d = np.zeros((1, 3))
-                d[0, c] = h
-                u = u0.copy()
-                u[a] = _rotate(u0[a:a + 1], d)[0]
-                atoms.arrays["director"][:] = u
-                ep = energy(atoms)
-                u[a] = _rotate(u0[a:a + 1], -d)[0]
-                atoms.arrays["director"][:] = u
-                em = energy(atoms)
-                atoms.arrays["director"][:] = u0
-                assert -(ep - em) / (2 * h) == pytest.approx(T[a, c], abs=1e-6 * abs(F).max())
+                assert fd_force(atoms, a, c, 1e-7) == pytest.approx(F[a, c], abs=tol)
+                assert fd_torque(atoms, a, c, 1e-7) == pytest.approx(T[a, c], abs=tol)
