@@ -7,7 +7,7 @@ from ase.calculators.calculator import Calculator, all_changes
 from . import _numba
 from .agents import CELL, GEL, cell_volumes, validate_agents
 from .kernels.cellcell import cellcell_forces
-from .kernels.integrate import first_invalid
+from .kernels.integrate import differs, first_invalid, sync_validated
 from .kernels.neighbors import (build_half_list, chunk_bounds, max_endpoint_displacement,
                                 max_point_displacement)
 from .parameters import Parameters
@@ -126,6 +126,9 @@ class BiofilmCalculator(Calculator):
         self._nl = None
         self._xl = None
         self._gel_parts = None
+        self._snap = None
+        self._compared = None
+        self._is_cell = None
         #: an :class:`asefilm.gel.ActiveRegion` (or any ``fn(dyn, t, dt)``)
         #: that every integrator calls after each step; scenes set it
         self.active_region = None
@@ -139,15 +142,18 @@ class BiofilmCalculator(Calculator):
 
     # ASE's cache only watches positions, numbers, cell, pbc, ...; its
     # comparison (np.isclose per array) costs more than a small step, so
-    # changes are detected here by exact comparison, custom arrays included.
+    # changes are detected here by exact comparison, custom arrays included
+    # (a compiled loop that stops at the first difference: on a box whose
+    # far field is held fixed most agents never change)
     def check_state(self, atoms, tol=1e-15):
+        self._compared = None
         if self.atoms is None or len(self.atoms) != len(atoms):
             return list(all_changes) + list(WATCHED_ARRAYS)
         old = self.atoms
         changes = []
-        if not np.array_equal(old.positions, atoms.positions):
+        if _differ(old.positions, atoms.positions):
             changes.append("positions")
-        if not np.array_equal(old.numbers, atoms.numbers):
+        if _differ(old.numbers, atoms.numbers):
             changes.append("numbers")
         if not np.array_equal(old.cell.array, atoms.cell.array):
             changes.append("cell")
@@ -156,8 +162,11 @@ class BiofilmCalculator(Calculator):
         for name in WATCHED_ARRAYS:
             a = old.arrays.get(name)
             b = atoms.arrays.get(name)
-            if a is None or b is None or a.shape != b.shape or not np.array_equal(a, b):
+            if a is None or b is None or _differ(a, b):
                 changes.append(name)
+        # the snapshot these changes were found against (calculate then
+        # copies only what changed into it)
+        self._compared = old
         return changes
 
     # ------------------------------------------------------------------
@@ -213,20 +222,45 @@ class BiofilmCalculator(Calculator):
         # ASE's base class keeps a full copy of the Atoms; a snapshot of what
         # check_state compares is enough and costs less per step
         # (ASE's reset() drops self.atoms before a calculation; the buffers are kept)
-        self.atoms = self._snap = _snapshot(atoms, getattr(self, "_snap", None))
+        snap = getattr(self, "_snap", None)
+        compared = getattr(self, "_compared", None)
+        self._compared = None
         n = len(atoms)
         p = self.params
         structural = self._nl is None or any(
             c in system_changes for c in ("numbers", "species", "radius"))
-        if structural:
-            validate_agents(atoms)
-            if self.gel is not None:
-                self._check_gel(atoms)
-        else:  # the same agents: a cheap check of what can go bad
-            i, why = first_invalid(atoms.positions, atoms.arrays["director"],
-                                   atoms.arrays["length"], atoms.arrays["species"] == CELL)
-            if i >= 0:
+        synced = False
+        if (not structural and snap is not None and compared is snap
+                and _same_layout(snap, atoms)
+                and all(c in ("positions", "director", "length") for c in system_changes)):
+            # the same agents, found by check_state to differ in positions,
+            # directors or lengths only: the changed agents are copied into
+            # the snapshot and checked (those a relaxation moves), not all
+            i, why = sync_validated(snap.arrays["positions"], atoms.positions,
+                                    snap.arrays["director"], atoms.arrays["director"],
+                                    snap.arrays["length"], atoms.arrays["length"],
+                                    snap.arrays["species"] == CELL
+                                    if self._is_cell is None else self._is_cell)
+            if i >= 0:  # the snapshot is part-filled: the next call compares everything
+                self._snap = self.atoms = None
                 validate_agents(atoms)  # raises with the full message
+                snap = None
+            else:
+                self.atoms = snap
+                synced = True
+        if not synced:
+            self.atoms = self._snap = _snapshot(atoms, snap)
+            self._is_cell = None
+            if structural:
+                validate_agents(atoms)
+                if self.gel is not None:
+                    self._check_gel(atoms)
+            else:  # the same agents: a cheap check of what can go bad
+                i, why = first_invalid(atoms.positions, atoms.arrays["director"],
+                                       atoms.arrays["length"], atoms.arrays["species"] == CELL)
+                if i >= 0:
+                    validate_agents(atoms)  # raises with the full message
+            self._is_cell = self._snap.arrays["species"] == CELL
         species = atoms.arrays["species"]
         want_virial = any(q in properties for q in self._virial_properties)
         E = np.zeros(n)
@@ -447,6 +481,35 @@ class BiofilmCalculator(Calculator):
     def agent_volumes(atoms) -> np.ndarray:
         """Volume of each agent (um^3): spherocylinders, spheres for L = 0."""
         return cell_volumes(atoms.arrays["length"], atoms.arrays["radius"])
+
+
+def _differ(a, b) -> bool:
+    """``not numpy.array_equal(a, b)``, by a loop that stops at the first
+    difference where both are contiguous arrays of one shape and dtype."""
+    if a.shape != b.shape:
+        return True
+    if (a.dtype == b.dtype and a.dtype.kind in "fiub" and a.flags.c_contiguous
+            and b.flags.c_contiguous):
+        if a.dtype.kind == "b":
+            a, b = a.view(np.uint8), b.view(np.uint8)
+        return bool(differs(a.reshape(-1), b.reshape(-1)))
+    return not np.array_equal(a, b)
+
+
+def _same_layout(snap, atoms) -> bool:
+    """Whether ``snap`` (a snapshot) holds the watched arrays of ``atoms`` with
+    their shapes and dtypes, so that it can be refilled in place."""
+    if len(snap) != len(atoms) or any(
+            snap.arrays.get(name) is None for name in ("director", "length", "species")):
+        return False
+    for name in ("positions",) + WATCHED_ARRAYS:
+        a = snap.arrays.get(name)
+        b = atoms.arrays.get(name)
+        if (a is None) != (b is None):
+            return False
+        if a is not None and (a.shape != b.shape or a.dtype != b.dtype):
+            return False
+    return True
 
 
 def _snapshot(atoms, old=None):

@@ -394,3 +394,61 @@ def test_installing_a_boundary_refreshes_the_results():
     ActiveRegion(atoms, 0.05, boundary="fixed").update(atoms)
     assert atoms.calc.gel_boundary is None
     assert atoms.get_potential_energy() != pytest.approx(E_el, rel=1e-6)
+
+
+def test_partial_refill_of_the_snapshot_matches_a_fresh_calculator(gi):
+    """In a relaxation only the moving agents change; the calculator then
+    copies and checks those rows alone.  After every in-place edit of a few
+    rows (positions, a director, a length) its results equal those of a
+    fresh calculator, and a NaN in one moved row is caught, again on a
+    second call, until the row is fixed."""
+    atoms = _copy_with_calc(gi)
+    rng = np.random.default_rng(5)
+    moving = np.flatnonzero(~atoms.arrays["anchored"])
+
+    def there_and_back():
+        # an edit and back, in place: the earlier state's energy again (a
+        # snapshot left stale would call one of the two states unchanged)
+        E1 = atoms.get_potential_energy()
+        row = int(moving[0])
+        atoms.arrays["positions"][row, 0] += 0.03
+        E2 = atoms.get_potential_energy()
+        atoms.arrays["positions"][row, 0] -= 0.03
+        assert E2 != E1
+        assert atoms.get_potential_energy() == E1
+
+    there_and_back()
+    cell = int(np.flatnonzero(atoms.arrays["species"] == CELL)[0])
+    for k in range(4):
+        rows = rng.choice(moving, 7, replace=False)
+        atoms.arrays["positions"][rows] += 0.02 * rng.standard_normal((7, 3))
+        if k % 2:
+            atoms.arrays["director"][cell] = atoms.arrays["director"][cell] + [0.0, 0.05, 0.0]
+            atoms.arrays["director"][cell] /= np.linalg.norm(atoms.arrays["director"][cell])
+        else:
+            atoms.arrays["length"][cell] += 0.05
+        F = atoms.get_forces()
+        E = atoms.get_potential_energy()
+        fresh = _copy_with_calc(atoms)
+        assert E == pytest.approx(fresh.get_potential_energy(), rel=1e-13, abs=1e-12)
+        np.testing.assert_allclose(F, fresh.get_forces(), rtol=0, atol=1e-12 * np.abs(F).max())
+    there_and_back()
+    bad = int(moving[len(moving) // 2])
+    keep = atoms.positions[bad].copy()
+    atoms.arrays["positions"][bad, 1] = np.nan
+    for _ in range(2):
+        with pytest.raises(ValueError, match="position"):
+            atoms.get_potential_energy()
+    atoms.arrays["positions"][bad] = keep
+    assert atoms.get_potential_energy() == pytest.approx(
+        _copy_with_calc(atoms).get_potential_energy(), rel=1e-13, abs=1e-12)
+
+
+def test_differ_is_not_array_equal():
+    from asefilm.calculator import _differ
+    a = np.arange(12.0).reshape(4, 3)
+    cases = [(a, a.copy()), (a, a + np.eye(4, 3)[::-1] * 1e-300), (a, a[:3]),
+             (np.array([np.nan]), np.array([np.nan])), (np.array([True, False]), np.array([True, True])),
+             (np.arange(5), np.arange(5)), (np.arange(5), np.arange(5.0)), (a, a.T.copy().T)]
+    for x, y in cases:
+        assert _differ(x, y) == (not np.array_equal(x, y)), (x, y)

@@ -89,6 +89,54 @@ def first_invalid(x, u, L, is_cell):
     return -1, -1
 
 
+@njit(**JIT)
+def differs(a, b):
+    """Whether two 1-D arrays of one length differ in any element (exactly,
+    a NaN differing from everything, as ``not numpy.array_equal``); stops at
+    the first difference."""
+    for i in range(a.shape[0]):
+        if not a[i] == b[i]:
+            return True
+    return False
+
+
+@njit(**JIT)
+def sync_validated(old_x, x, old_u, u, old_L, L, is_cell):
+    """Copy the agents whose position, director or length changed into the
+    ``old_*`` arrays, checking those agents as :func:`first_invalid` does.
+
+    One pass over the agents: a calculator's snapshot is brought up to date
+    and the changed agents (in a relaxation, the moving ones) are validated
+    at the cost of a comparison, not of a check of every agent.  Returns
+    ``(i, why)`` of the first invalid changed agent (the snapshot then holds
+    it), or ``(-1, -1)``.
+    """
+    n = x.shape[0]
+    for i in range(n):
+        same = old_L[i] == L[i]
+        for a in range(3):
+            same = same and old_x[i, a] == x[i, a] and old_u[i, a] == u[i, a]
+        if same:
+            continue
+        for a in range(3):
+            old_x[i, a] = x[i, a]
+            old_u[i, a] = u[i, a]
+        old_L[i] = L[i]
+        s = 0.0
+        for a in range(3):
+            if not math.isfinite(x[i, a]):
+                return i, 0
+        for a in range(3):
+            if not math.isfinite(u[i, a]):
+                return i, 1
+            s += u[i, a] * u[i, a]
+        if is_cell[i] and abs(math.sqrt(s) - 1.0) > 1e-6:
+            return i, 1
+        if not (L[i] >= 0.0) or not math.isfinite(L[i]):
+            return i, 2
+    return -1, -1
+
+
 @njit(**dict(JIT, fastmath=True))
 def dot(a, b):
     """``sum_i a_i b_i`` of two 1-D float64 arrays, serial.
