@@ -189,8 +189,8 @@ class GelOperator:
         import scipy.sparse.linalg as spla
         out = self._coarse.get(dt)
         if out is None:
-            if len(self._coarse) > 8:
-                self._coarse.clear()
+            if len(self._coarse) >= 24:  # the oldest out (the steps of a halving cascade)
+                del self._coarse[next(iter(self._coarse))]
             sg = self.drag / dt
             out = self._coarse[dt] = (spla.splu((self._PGP + sg * self._PP).tocsc()),
                                       np.linalg.inv(self.blocks + sg * np.eye(3)))

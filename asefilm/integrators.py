@@ -39,6 +39,7 @@ from .gelsolve import gel_gn_terms, outer_coo
 from .kernels.integrate import advance, step_displacements
 from .kernels.integrate import dot as _dot
 from .kernels.integrate import first_loop as _first_loop
+from .kernels.integrate import left_jacobian_T as _left_jacobian_T_kernel
 from .kernels.integrate import second_loop as _second_loop
 from .kernels.integrate import two_loop as _two_loop
 
@@ -71,14 +72,8 @@ def _left_jacobian_T(theta, m):
     ``J_l^T = I - b [theta]_x + c [theta]_x^2``, ``b = (1 - cos a)/a^2``,
     ``c = (a - sin a)/a^3``, ``a = |theta|``.
     """
-    a2 = np.einsum("ij,ij->i", theta, theta)
-    a = np.sqrt(a2)
-    small = a < 1e-4
-    safe = np.where(small, 1.0, a)
-    b = np.where(small, 0.5 - a2 / 24.0, (1.0 - np.cos(safe)) / safe**2)
-    c = np.where(small, 1.0 / 6.0 - a2 / 120.0, (safe - np.sin(safe)) / safe**3)
-    txm = np.cross(theta, m)
-    return m - b[:, None] * txm + c[:, None] * np.cross(theta, txm)
+    return _left_jacobian_T_kernel(np.ascontiguousarray(theta, dtype=float),
+                                   np.ascontiguousarray(m, dtype=float))
 
 
 #: L-BFGS pairs kept by the implicit solve (measured: see ImplicitDynamics)

@@ -407,3 +407,22 @@ def test_lbfgs_backtracks_by_the_quadratic_model():
     # the trials t = 1, 0.1, 0.01, 1e-3 (each clamped at a tenth) and 1e-4,
     # which lands within 1e-8 of the stiff axis's minimum
     np.testing.assert_allclose(y, [1.0 - 1e-4, 0.0], atol=1e-7)
+
+
+def test_left_jacobian_transpose_is_the_closed_form_matrix():
+    """The compiled J_l(theta)^T m against the matrix I - b [theta]_x + c [theta]_x^2,
+    through the series branch (|theta| < 1e-4) and the exact one."""
+    rng = np.random.default_rng(2)
+    scale = np.r_[np.full(10, 1e-7), np.full(10, 3e-5), np.full(10, 0.7), np.full(10, 3.0)]
+    theta = rng.standard_normal((40, 3)) * scale[:, None]
+    m = rng.standard_normal((40, 3))
+    got = _left_jacobian_T(theta, m)
+    for t, mm, g in zip(theta, m, got):
+        a = np.linalg.norm(t)
+        b = (1 - math.cos(a)) / a**2
+        c = (a - math.sin(a)) / a**3
+        if a < 1e-3:  # cancellation in the closed forms: their series
+            b, c = 0.5 - a * a / 24, 1 / 6 - a * a / 120
+        K = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
+        ref = (np.eye(3) - b * K + c * K @ K) @ mm
+        np.testing.assert_allclose(g, ref, rtol=0, atol=1e-14 * max(1.0, a * a) * np.abs(mm).max())

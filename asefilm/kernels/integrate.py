@@ -137,6 +137,37 @@ def sync_validated(old_x, x, old_u, u, old_L, L, is_cell):
     return -1, -1
 
 
+@njit(**JIT)
+def left_jacobian_T(theta, m):
+    """``J_l(theta)^T m`` per row of rotation vectors ``theta`` and vectors
+    ``m`` (n, 3): ``m - b theta x m + c theta x (theta x m)`` with
+    ``b = (1 - cos a)/a^2``, ``c = (a - sin a)/a^3``, ``a = |theta|`` (series
+    below ``a = 1e-4``); see :func:`asefilm.integrators._left_jacobian_T`."""
+    n = theta.shape[0]
+    out = np.empty((n, 3))
+    for i in range(n):
+        t0, t1, t2 = theta[i, 0], theta[i, 1], theta[i, 2]
+        m0, m1, m2 = m[i, 0], m[i, 1], m[i, 2]
+        a2 = t0 * t0 + t1 * t1 + t2 * t2
+        if a2 < 1e-8:
+            b = 0.5 - a2 / 24.0
+            c = 1.0 / 6.0 - a2 / 120.0
+        else:
+            a = math.sqrt(a2)
+            b = (1.0 - math.cos(a)) / a2
+            c = (a - math.sin(a)) / (a2 * a)
+        x0 = t1 * m2 - t2 * m1
+        x1 = t2 * m0 - t0 * m2
+        x2 = t0 * m1 - t1 * m0
+        y0 = t1 * x2 - t2 * x1
+        y1 = t2 * x0 - t0 * x2
+        y2 = t0 * x1 - t1 * x0
+        out[i, 0] = m0 - b * x0 + c * y0
+        out[i, 1] = m1 - b * x1 + c * y1
+        out[i, 2] = m2 - b * x2 + c * y2
+    return out
+
+
 @njit(**dict(JIT, fastmath=True))
 def dot(a, b):
     """``sum_i a_i b_i`` of two 1-D float64 arrays, serial.
