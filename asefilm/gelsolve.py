@@ -62,33 +62,25 @@ def gel_gn_terms(net, x, loc, near, rows, cols, vals, *, bonds=True, angles=True
 
     ``loc`` maps a particle to its first local unknown; members outside
     ``near`` enter as fixed.  Straight angles are bounded (``sin zeta >= 1e-3``).
+    One compiled pass (:func:`asefilm.kernels.gel.gel_gn_coo`; the numpy
+    original is :func:`asefilm.reference_confinement.gel_gn_reference`).
     """
-    bd = net.bonds
-    sel = (near[bd[:, 0]] | near[bd[:, 1]]) if bonds and len(bd) else np.zeros(0, bool)
-    if sel.any():
-        b0, b1 = bd[sel, 0], bd[sel, 1]
-        n = x[b1] - x[b0]
-        n /= np.maximum(np.linalg.norm(n, axis=1), 1e-12)[:, None]
-        outer_coo([(np.where(near[b0], loc[b0], -1), -n),
-                   (np.where(near[b1], loc[b1], -1), n)], net.k_bond[sel], rows, cols, vals)
-    an = net.angles
-    sel = (near[an[:, 0]] | near[an[:, 1]] | near[an[:, 2]]) if angles and len(an) \
-        else np.zeros(0, bool)
-    if sel.any():
-        ia, iv, ic = an[sel, 0], an[sel, 1], an[sel, 2]
-        uu = x[ia] - x[iv]
-        ww = x[ic] - x[iv]
-        lu = np.maximum(np.linalg.norm(uu, axis=1), 1e-12)
-        lw = np.maximum(np.linalg.norm(ww, axis=1), 1e-12)
-        uu /= lu[:, None]
-        ww /= lw[:, None]
-        cz = np.einsum("ij,ij->i", uu, ww)
-        sz = np.sqrt(np.maximum(1.0 - cz * cz, 1e-6))
-        ga = (cz[:, None] * uu - ww) / (lu * sz)[:, None]
-        gc = (cz[:, None] * ww - uu) / (lw * sz)[:, None]
-        outer_coo([(np.where(near[ia], loc[ia], -1), ga),
-                   (np.where(near[iv], loc[iv], -1), -(ga + gc)),
-                   (np.where(near[ic], loc[ic], -1), gc)], net.k_angle[sel], rows, cols, vals)
+    from .kernels.gel import gel_gn_coo
+    do_b = bool(bonds) and len(net.bonds) > 0
+    do_a = bool(angles) and len(net.angles) > 0
+    if not (do_b or do_a):
+        return
+    r, c, v = gel_gn_coo(np.ascontiguousarray(net.bonds, np.int64).reshape(-1, 2),
+                         np.ascontiguousarray(net.k_bond, float),
+                         np.ascontiguousarray(net.angles, np.int64).reshape(-1, 3),
+                         np.ascontiguousarray(np.broadcast_to(net.k_angle, (len(net.angles),)),
+                                              float),
+                         np.ascontiguousarray(x, float), np.ascontiguousarray(loc, np.int64),
+                         np.ascontiguousarray(near, bool), do_b, do_a)
+    if len(r):
+        rows.append(r)
+        cols.append(c)
+        vals.append(v)
 
 
 class GelOperator:

@@ -881,7 +881,7 @@ class ImplicitDynamics(_Scheme):
             return sp.csc_matrix((np.concatenate(v), (np.concatenate(r), np.concatenate(c))),
                                  shape=(nl, nl))
         C = coo(crow, ccol, cval)
-        H = (coo(rows, cols, vals) + C).tocsc()
+        H = coo(rows + crow, cols + ccol, vals + cval)  # one conversion, duplicates summed
         lu = spla.splu(H)
         if self.preconditioner == "multigrid" and gel is not None and "gel_bonds" in terms \
                 and len(gel.bonds) and self._gel_operator(sysd).ncoarse:

@@ -236,3 +236,38 @@ def gel_substrate_reference(z, Rgel, E1, Sigma1):
         return 0.0, 0.0
     E = E1 * Rgel**0.5 * d**2.5 - Sigma1 * math.pi * Rgel * d
     return E, 2.5 * E1 * Rgel**0.5 * d**1.5 - Sigma1 * math.pi * Rgel
+
+
+def gel_gn_reference(net, x, loc, near, rows, cols, vals, *, bonds=True, angles=True):
+    """Gauss-Newton entries of the gel's bonds and angles with a member in
+    ``near`` (numpy, per term group): the reference of
+    :func:`asefilm.gelsolve.gel_gn_terms`.  ``loc`` maps a particle to its
+    first local unknown; members outside ``near`` enter as fixed."""
+    from .gelsolve import outer_coo
+    bd = net.bonds
+    sel = (near[bd[:, 0]] | near[bd[:, 1]]) if bonds and len(bd) else np.zeros(0, bool)
+    if sel.any():
+        b0, b1 = bd[sel, 0], bd[sel, 1]
+        n = x[b1] - x[b0]
+        n /= np.maximum(np.linalg.norm(n, axis=1), 1e-12)[:, None]
+        outer_coo([(np.where(near[b0], loc[b0], -1), -n),
+                   (np.where(near[b1], loc[b1], -1), n)], net.k_bond[sel], rows, cols, vals)
+    an = net.angles
+    sel = (near[an[:, 0]] | near[an[:, 1]] | near[an[:, 2]]) if angles and len(an) \
+        else np.zeros(0, bool)
+    if sel.any():
+        ia, iv, ic = an[sel, 0], an[sel, 1], an[sel, 2]
+        uu = x[ia] - x[iv]
+        ww = x[ic] - x[iv]
+        lu = np.maximum(np.linalg.norm(uu, axis=1), 1e-12)
+        lw = np.maximum(np.linalg.norm(ww, axis=1), 1e-12)
+        uu /= lu[:, None]
+        ww /= lw[:, None]
+        cz = np.einsum("ij,ij->i", uu, ww)
+        sz = np.sqrt(np.maximum(1.0 - cz * cz, 1e-6))
+        ga = (cz[:, None] * uu - ww) / (lu * sz)[:, None]
+        gc = (cz[:, None] * ww - uu) / (lw * sz)[:, None]
+        k = np.broadcast_to(net.k_angle, (len(an),))[sel]
+        outer_coo([(np.where(near[ia], loc[ia], -1), ga),
+                   (np.where(near[iv], loc[iv], -1), -(ga + gc)),
+                   (np.where(near[ic], loc[ic], -1), gc)], k, rows, cols, vals)

@@ -113,3 +113,33 @@ def test_multigrid_operator_follows_the_moving_set():
     moving = np.flatnonzero(~atoms.arrays["anchored"][:atoms.calc.gel.n_particles])
     np.testing.assert_array_equal(op.spheres, moving)
     assert len(moving) < atoms.calc.gel.n_particles
+
+
+@pytest.mark.parametrize("bonds,angles", [(True, True), (True, False), (False, True)])
+def test_compiled_gauss_newton_entries_match_the_numpy_reference(bonds, angles):
+    """The compiled assembly of the gel's Gauss-Newton entries gives the
+    matrix of the per-group numpy original, on a strained network with a
+    part of the spheres near (the others fixed), including nearly straight
+    angles (the sin bound)."""
+    import scipy.sparse as sp
+    from asefilm.gelsolve import gel_gn_terms
+    from asefilm.reference_confinement import gel_gn_reference
+    atoms = gel_only()
+    gel = atoms.calc.gel
+    rng = np.random.default_rng(4)
+    x = atoms.positions + 0.05 * rng.standard_normal(atoms.positions.shape)
+    a = gel.angles[0]
+    x[a[2]] = 2 * x[a[1]] - x[a[0]]  # one straight angle
+    near = rng.random(len(x)) < 0.3
+    loc = np.full(len(x), -1)
+    loc[near] = 3 * np.arange(int(near.sum()))
+    n = 3 * int(near.sum())
+    mats = []
+    for fn in (gel_gn_terms, gel_gn_reference):
+        rows, cols, vals = [], [], []
+        fn(gel, x, loc, near, rows, cols, vals, bonds=bonds, angles=angles)
+        mats.append(sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows),
+                                                          np.concatenate(cols))),
+                                  shape=(n, n)).toarray())
+    assert np.abs(mats[1]).max() > 0
+    np.testing.assert_allclose(mats[0], mats[1], rtol=0, atol=1e-12 * np.abs(mats[1]).max())

@@ -1370,3 +1370,106 @@ def relax_soft_spheres(x, box, d0, skin, nsteps):
         for a in range(3):
             x[i, a] -= box[a] * math.floor(x[i, a] / box[a])
     return E / max(n, 1), nbuild
+
+
+@njit(**JIT)
+def _gn_block(k, la, ja, lb, jb, rows, cols, vals, pos):
+    for a in range(3):
+        for b in range(3):
+            rows[pos] = la + a
+            cols[pos] = lb + b
+            vals[pos] = k * ja[a] * jb[b]
+            pos += 1
+    return pos
+
+
+@njit(**JIT)
+def gel_gn_coo(bonds, k_bond, angles, k_angle, x, loc, near, do_bonds, do_angles):
+    """COO entries ``(rows, cols, vals)`` of the Gauss-Newton Hessian of the
+    gel's bonds (``k_r n n^T``) and angles (``k_zeta grad(zeta) grad(zeta)^T``)
+    over the members where ``near`` is True, at the local unknowns ``loc``
+    (first of three per sphere); members not ``near`` enter as fixed.
+    Straight angles are bounded (``sin zeta >= 1e-3``).  The numpy original
+    is :func:`asefilm.reference_confinement.gel_gn_reference`."""
+    n = 0
+    if do_bonds:
+        for t in range(bonds.shape[0]):
+            m = int(near[bonds[t, 0]]) + int(near[bonds[t, 1]])
+            n += 9 * m * m
+    if do_angles:
+        for t in range(angles.shape[0]):
+            m = int(near[angles[t, 0]]) + int(near[angles[t, 1]]) + int(near[angles[t, 2]])
+            n += 9 * m * m
+    rows = np.empty(n, np.int64)
+    cols = np.empty(n, np.int64)
+    vals = np.empty(n)
+    pos = 0
+    J = np.empty((3, 3))
+    mem = np.empty(3, np.int64)
+    if do_bonds:
+        for t in range(bonds.shape[0]):
+            i = bonds[t, 0]
+            j = bonds[t, 1]
+            if not (near[i] or near[j]):
+                continue
+            d0 = x[j, 0] - x[i, 0]
+            d1 = x[j, 1] - x[i, 1]
+            d2 = x[j, 2] - x[i, 2]
+            r = max(math.sqrt(d0 * d0 + d1 * d1 + d2 * d2), 1e-12)
+            J[0, 0] = -d0 / r
+            J[0, 1] = -d1 / r
+            J[0, 2] = -d2 / r
+            J[1, 0] = d0 / r
+            J[1, 1] = d1 / r
+            J[1, 2] = d2 / r
+            mem[0] = i
+            mem[1] = j
+            for p in range(2):
+                if not near[mem[p]]:
+                    continue
+                for q in range(2):
+                    if near[mem[q]]:
+                        pos = _gn_block(k_bond[t], loc[mem[p]], J[p], loc[mem[q]], J[q],
+                                        rows, cols, vals, pos)
+    if do_angles:
+        for t in range(angles.shape[0]):
+            ia = angles[t, 0]
+            iv = angles[t, 1]
+            ic = angles[t, 2]
+            if not (near[ia] or near[iv] or near[ic]):
+                continue
+            u0 = x[ia, 0] - x[iv, 0]
+            u1 = x[ia, 1] - x[iv, 1]
+            u2 = x[ia, 2] - x[iv, 2]
+            w0 = x[ic, 0] - x[iv, 0]
+            w1 = x[ic, 1] - x[iv, 1]
+            w2 = x[ic, 2] - x[iv, 2]
+            lu = max(math.sqrt(u0 * u0 + u1 * u1 + u2 * u2), 1e-12)
+            lw = max(math.sqrt(w0 * w0 + w1 * w1 + w2 * w2), 1e-12)
+            u0 /= lu
+            u1 /= lu
+            u2 /= lu
+            w0 /= lw
+            w1 /= lw
+            w2 /= lw
+            cz = u0 * w0 + u1 * w1 + u2 * w2
+            sz = math.sqrt(max(1.0 - cz * cz, 1e-6))
+            J[0, 0] = (cz * u0 - w0) / (lu * sz)
+            J[0, 1] = (cz * u1 - w1) / (lu * sz)
+            J[0, 2] = (cz * u2 - w2) / (lu * sz)
+            J[2, 0] = (cz * w0 - u0) / (lw * sz)
+            J[2, 1] = (cz * w1 - u1) / (lw * sz)
+            J[2, 2] = (cz * w2 - u2) / (lw * sz)
+            for a in range(3):
+                J[1, a] = -(J[0, a] + J[2, a])
+            mem[0] = ia
+            mem[1] = iv
+            mem[2] = ic
+            for p in range(3):
+                if not near[mem[p]]:
+                    continue
+                for q in range(3):
+                    if near[mem[q]]:
+                        pos = _gn_block(k_angle[t], loc[mem[p]], J[p], loc[mem[q]], J[q],
+                                        rows, cols, vals, pos)
+    return rows, cols, vals
