@@ -13,7 +13,7 @@ from asefilm import scenes
 
 def main():
     args = parser(__doc__.splitlines()[0]).parse_args()
-    for E in (300.0, 3.0e4):
+    for E in args.moduli:
         atoms = scenes.embedded(seed=args.seed, gel_extent=args.gel_extent, E_gel=E,
                                 far_field=args.far_field or None)
         grow(atoms, f"embedded-{E:g}Pa", args)

@@ -14,7 +14,7 @@ def main():
     ap = parser(__doc__.splitlines()[0])
     ap.add_argument("--height", type=float, default=10.0, help="gel height above the glass (um)")
     args = ap.parse_args()
-    for E in (300.0, 3.0e4):
+    for E in args.moduli:
         atoms = scenes.sandwiched(seed=args.seed, E_gel=E, far_field=args.far_field or None,
                                   gel_extent=(args.gel_extent, args.gel_extent, args.height))
         grow(atoms, f"sandwiched-{E:g}Pa", args)

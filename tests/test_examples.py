@@ -1,0 +1,32 @@
+"""The example scripts run as a user runs them (tiny sizes)."""
+import pathlib
+import subprocess
+import sys
+
+import pytest
+
+EXAMPLES = pathlib.Path(__file__).resolve().parents[1] / "examples"
+
+
+def run(script, *args, cwd):
+    return subprocess.run([sys.executable, str(EXAMPLES / script), *args], cwd=cwd,
+                          capture_output=True, text=True, timeout=600)
+
+
+def test_sandwiched_example_grows_writes_and_reads_back(tmp_path):
+    from asefilm.h5md import count_frames, read_frame
+    out = run("grow_sandwiched.py", "--cells", "2", "--gel-extent", "10", "--height", "8",
+              "--moduli", "300", "--outdir", str(tmp_path), cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    assert "sandwiched-300Pa" in out.stdout and "cells" in out.stdout
+    path = str(tmp_path / "sandwiched-300Pa.h5")
+    assert count_frames(path) >= 2
+    assert sum(read_frame(path, -1).arrays["species"] == 0) >= 2
+    assert (tmp_path / "sandwiched-300Pa-final.xyz").stat().st_size > 0
+
+
+@pytest.mark.parametrize("bad", ["soft", "50", "300,2e5", ""])
+def test_example_moduli_are_checked(tmp_path, bad):
+    out = run("grow_embedded.py", "--moduli", bad, "--outdir", str(tmp_path), cwd=tmp_path)
+    assert out.returncode == 2
+    assert "--moduli must be" in out.stderr
