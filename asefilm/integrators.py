@@ -744,11 +744,13 @@ class ImplicitDynamics(_Scheme):
         # larger than its moving gel copies nothing
         atoms.arrays["positions"][imov] = x0[imov] + qt
         atoms.arrays["director"][irot] = _rotate(u0[irot], qr)
+        calls = getattr(calc, "stats", {}).get("calls")
         E = calc.get_property("energy", atoms)
         # one evaluation fills every result: no second and third state check
         F = calc.results["forces"]
         M = calc.results["torques"]
-        self.nevaluations += 1
+        # evaluations made (a state the calculator holds already costs none)
+        self.nevaluations += 1 if calls is None else calc.stats["calls"] - calls
         Aq = sysd["diag"] * q if A is None else A @ q
         phi = (E - E0) + 0.5 * _dot(q, Aq) / dt - _dot(sysd["fnc"], q)
         g = Aq / dt - sysd["fnc"]
@@ -1024,7 +1026,10 @@ class ImplicitDynamics(_Scheme):
         # round-off of the energy sum, a few ulps per agent
         fnoise = 1e-15 * len(self.atoms) * max(abs(E0), 1e-300)
         y0 = np.zeros(len(s))
-        start = None
+        # Phi at the start: the calculator's results of the state the step
+        # began from (no new evaluation), so that a rejected predictor costs
+        # no second one
+        start = fun(y0)
         if self.predictor:
             # the previous step's velocities extrapolated over this step
             v = self.atoms.get_velocities()
