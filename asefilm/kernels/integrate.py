@@ -67,25 +67,33 @@ def advance(x, u, v, w, dt):
 
 
 @njit(**JIT)
+def _invalid_row(x, u, L, is_cell, i):
+    """The reason agent ``i`` is invalid (0 position, 1 director, 2 length), or -1."""
+    for a in range(3):
+        if not math.isfinite(x[i, a]):
+            return 0
+    s = 0.0
+    for a in range(3):
+        if not math.isfinite(u[i, a]):
+            return 1
+        s += u[i, a] * u[i, a]
+    if is_cell[i] and abs(math.sqrt(s) - 1.0) > 1e-6:
+        return 1
+    if not (L[i] >= 0.0) or not math.isfinite(L[i]):
+        return 2
+    return -1
+
+
+@njit(**JIT)
 def first_invalid(x, u, L, is_cell):
     """Index of the first agent with a non-finite position or director, a
     cell director off unit length by more than 1e-6, or a negative or
     non-finite length; -1 if all are valid.  Second value: the reason code
     (0 position, 1 director, 2 length)."""
-    n = x.shape[0]
-    for i in range(n):
-        for a in range(3):
-            if not math.isfinite(x[i, a]):
-                return i, 0
-        s = 0.0
-        for a in range(3):
-            if not math.isfinite(u[i, a]):
-                return i, 1
-            s += u[i, a] * u[i, a]
-        if is_cell[i] and abs(math.sqrt(s) - 1.0) > 1e-6:
-            return i, 1
-        if not (L[i] >= 0.0) or not math.isfinite(L[i]):
-            return i, 2
+    for i in range(x.shape[0]):
+        why = _invalid_row(x, u, L, is_cell, i)
+        if why >= 0:
+            return i, why
     return -1, -1
 
 
@@ -122,18 +130,9 @@ def sync_validated(old_x, x, old_u, u, old_L, L, is_cell):
             old_x[i, a] = x[i, a]
             old_u[i, a] = u[i, a]
         old_L[i] = L[i]
-        s = 0.0
-        for a in range(3):
-            if not math.isfinite(x[i, a]):
-                return i, 0
-        for a in range(3):
-            if not math.isfinite(u[i, a]):
-                return i, 1
-            s += u[i, a] * u[i, a]
-        if is_cell[i] and abs(math.sqrt(s) - 1.0) > 1e-6:
-            return i, 1
-        if not (L[i] >= 0.0) or not math.isfinite(L[i]):
-            return i, 2
+        why = _invalid_row(x, u, L, is_cell, i)
+        if why >= 0:
+            return i, why
     return -1, -1
 
 
