@@ -219,6 +219,18 @@ class BiofilmCalculator(Calculator):
     def calculate(self, atoms=None, properties=("energy",), system_changes=all_changes):
         if atoms is None:
             atoms = self.atoms
+        # every result of a call comes from that call; one that raises (an
+        # invalid agent, a kernel error) leaves no snapshot, so the next call
+        # compares, and validates, everything again
+        self.results = {}
+        try:
+            self._calculate(atoms, properties, system_changes)
+        except BaseException:
+            self._snap = self.atoms = None
+            self.results = {}
+            raise
+
+    def _calculate(self, atoms, properties, system_changes):
         # ASE's base class keeps a full copy of the Atoms; a snapshot of what
         # check_state compares is enough and costs less per step
         # (ASE's reset() drops self.atoms before a calculation; the buffers are kept)
@@ -483,15 +495,19 @@ class BiofilmCalculator(Calculator):
         return cell_volumes(atoms.arrays["length"], atoms.arrays["radius"])
 
 
+#: native dtypes the compiled compare takes (others: numpy.array_equal)
+_COMPILED_DTYPES = frozenset(np.dtype(t) for t in (
+    np.float64, np.float32, np.int64, np.int32, np.int16, np.int8, np.uint64, np.uint32,
+    np.uint16, np.uint8, np.bool_))
+
+
 def _differ(a, b) -> bool:
     """``not numpy.array_equal(a, b)``, by a loop that stops at the first
     difference where both are contiguous arrays of one shape and dtype."""
     if a.shape != b.shape:
         return True
-    if (a.dtype == b.dtype and a.dtype.kind in "fiub" and a.flags.c_contiguous
+    if (a.dtype == b.dtype and a.dtype in _COMPILED_DTYPES and a.flags.c_contiguous
             and b.flags.c_contiguous):
-        if a.dtype.kind == "b":
-            a, b = a.view(np.uint8), b.view(np.uint8)
         return bool(differs(a.reshape(-1), b.reshape(-1)))
     return not np.array_equal(a, b)
 

@@ -179,10 +179,12 @@ class GelOperator:
         factorised coarse operator ``P^T (G + drag/dt) P`` and the inverses
         (ng, 3, 3) of the 3x3 diagonal blocks of ``G + drag/dt``."""
         import scipy.sparse.linalg as spla
-        out = self._coarse.get(dt)
-        if out is None:
-            if len(self._coarse) >= 24:  # the oldest out (the steps of a halving cascade)
-                del self._coarse[next(iter(self._coarse))]
+        out = self._coarse.pop(dt, None)
+        if out is not None:
+            self._coarse[dt] = out  # the most recently used last
+        else:
+            if len(self._coarse) >= 16:  # the least recently used out (a halving cascade
+                del self._coarse[next(iter(self._coarse))]  # visits ~15 steps)
             sg = self.drag / dt
             out = self._coarse[dt] = (spla.splu((self._PGP + sg * self._PP).tocsc()),
                                       np.linalg.inv(self.blocks + sg * np.eye(3)))

@@ -580,7 +580,9 @@ class ImplicitDynamics(_Scheme):
     Attributes
     ----------
     niterations, nevaluations : int
-        L-BFGS iterations and energy-force evaluations so far.
+        L-BFGS iterations and energy-force evaluations so far: the
+        calculator's evaluations (the start of each try of a step and each
+        new iterate; a state the calculator holds already costs none).
     nnonsmooth : int
         Solves accepted at a minimum with a force jump (above).
     nexplicit : int
@@ -882,11 +884,11 @@ class ImplicitDynamics(_Scheme):
                 return sp.csc_matrix((nl, nl))
             return sp.csc_matrix((np.concatenate(v), (np.concatenate(r), np.concatenate(c))),
                                  shape=(nl, nl))
-        C = coo(crow, ccol, cval)
         H = coo(rows + crow, cols + ccol, vals + cval)  # one conversion, duplicates summed
         lu = spla.splu(H)
         if self.preconditioner == "multigrid" and gel is not None and "gel_bonds" in terms \
                 and len(gel.bonds) and self._gel_operator(sysd).ncoarse:
+            C = coo(crow, ccol, cval)  # the contacts alone, for the cycle's operator
             return self._two_grid(sysd, s, dt, lu, gsel, lsel, C[lsel][:, lsel].tocsr())
         sl = s[gsel]
         buf = np.zeros(nl)
@@ -1115,7 +1117,9 @@ class ImplicitDynamics(_Scheme):
             xf, xm = self._noise()
             x0 = atoms.positions.copy()
             u0 = atoms.arrays["director"].copy()
+            calls = getattr(calc, "stats", {}).get("calls")
             E0 = calc.get_property("energy", atoms)
+            self.nevaluations += 1 if calls is None else calc.stats["calls"] - calls
             try:
                 q, res, ok, sysd = self._solve(dt, xf, xm, x0, u0, E0)
             except _TooFar:  # an iterate left the displacement bound: halve at once

@@ -18,18 +18,19 @@ def moduli(text):
         raise argparse.ArgumentTypeError(
             f"--moduli must be comma-separated numbers in Pa, got {text!r}") from None
     bad = [v for v in values if not 100.0 <= v <= 1e5]
-    if not values or bad:
+    if not values or bad or len(set(values)) != len(values):
         raise argparse.ArgumentTypeError(
-            f"--moduli must be gel moduli in [100, 1e5] Pa, got {text!r}")
+            f"--moduli must be distinct gel moduli in [100, 1e5] Pa, got {text!r}")
     return values
 
 
-def parser(description, cells=60, gel_extent=16.0, speedup=1e3):
+def parser(description, cells=60, gel_extent=16.0, speedup=1e3, with_moduli=True):
     ap = argparse.ArgumentParser(description=description,
                                  formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     ap.add_argument("--cells", type=int, default=cells, help="stop at this many cells")
-    ap.add_argument("--moduli", type=moduli, default=[300.0, 3.0e4],
-                    help="gel Young's moduli (Pa, comma-separated), one run each")
+    if with_moduli:
+        ap.add_argument("--moduli", type=moduli, default=[300.0, 3.0e4],
+                        help="gel Young's moduli (Pa, comma-separated), one run each")
     ap.add_argument("--gel-extent", type=float, default=gel_extent,
                     help="side of the gel box (um); see asefilm.scenes for its error")
     ap.add_argument("--growth-speedup", type=float, default=speedup,

@@ -11,7 +11,7 @@ from asefilm import scenes
 
 
 def main():
-    ap = parser(__doc__.splitlines()[0], cells=30)
+    ap = parser(__doc__.splitlines()[0], cells=30, with_moduli=False)
     ap.add_argument("--height", type=float, default=10.0)
     ap.add_argument("--compress-at", type=float, default=4.0,
                     help="growth time (h) of the lateral compression (paper: ~11 h at 4500 cells)")

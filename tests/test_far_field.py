@@ -411,9 +411,10 @@ def test_partial_refill_of_the_snapshot_matches_a_fresh_calculator(gi):
         # snapshot left stale would call one of the two states unchanged)
         E1 = atoms.get_potential_energy()
         row = int(moving[0])
+        keep = atoms.positions[row].copy()
         atoms.arrays["positions"][row, 0] += 0.03
         E2 = atoms.get_potential_energy()
-        atoms.arrays["positions"][row, 0] -= 0.03
+        atoms.arrays["positions"][row] = keep
         assert E2 != E1
         assert atoms.get_potential_energy() == E1
 
@@ -442,13 +443,47 @@ def test_partial_refill_of_the_snapshot_matches_a_fresh_calculator(gi):
     atoms.arrays["positions"][bad] = keep
     assert atoms.get_potential_energy() == pytest.approx(
         _copy_with_calc(atoms).get_potential_energy(), rel=1e-13, abs=1e-12)
+    # finite but invalid edits (a director off unit length, a negative
+    # length) are caught on every call too, not only the first
+    E = atoms.get_potential_energy()
+    for name, value, what in (("director", [2.0, 0.0, 0.0], "director"),
+                              ("length", -1.0, "length")):
+        old = atoms.arrays[name][cell].copy()
+        atoms.arrays[name][cell] = value
+        for _ in range(3):
+            with pytest.raises(ValueError, match=what):
+                atoms.get_potential_energy()
+        atoms.arrays[name][cell] = old
+        assert atoms.get_potential_energy() == E
+
+
+def test_a_direct_calculate_that_raises_leaves_no_stale_results(gi):
+    """calc.calculate on an invalid state raises and drops the snapshot and
+    the results: the next evaluation of the valid state computes it afresh."""
+    atoms = _copy_with_calc(gi)
+    E = atoms.get_potential_energy()
+    bad = atoms.copy()
+    cell = int(np.flatnonzero(bad.arrays["species"] == CELL)[0])
+    bad.arrays["director"][cell] = [0.0, 0.0, 3.0]
+    with pytest.raises(ValueError, match="director"):
+        atoms.calc.calculate(bad)
+    assert atoms.calc.results == {}
+    atoms.positions = atoms.positions + 0.0  # the same state
+    assert atoms.get_potential_energy() == E
 
 
 def test_differ_is_not_array_equal():
     from asefilm.calculator import _differ
     a = np.arange(12.0).reshape(4, 3)
-    cases = [(a, a.copy()), (a, a + np.eye(4, 3)[::-1] * 1e-300), (a, a[:3]),
-             (np.array([np.nan]), np.array([np.nan])), (np.array([True, False]), np.array([True, True])),
-             (np.arange(5), np.arange(5)), (np.arange(5), np.arange(5.0)), (a, a.T.copy().T)]
+    last = a.copy()
+    last[-1, -1] = np.nextafter(last[-1, -1], np.inf)  # only the last element, by one ulp
+    cases = [(a, a.copy()), (a, last), (a, a[:3]), (a, a.T.copy().T),
+             (np.array([np.nan]), np.array([np.nan])),
+             (np.array([True, False]), np.array([True, False])),
+             (np.array([True, False]), np.array([True, True])),
+             (np.arange(5), np.arange(5)), (np.arange(5), np.arange(5.0)),
+             (np.arange(5, dtype=np.float16), np.arange(5, dtype=np.float16)),
+             (np.arange(5.0).astype(">f8"), np.arange(5.0).astype(">f8")),
+             (np.arange(5.0).astype(">f8"), np.arange(1.0, 6.0).astype(">f8"))]
     for x, y in cases:
         assert _differ(x, y) == (not np.array_equal(x, y)), (x, y)

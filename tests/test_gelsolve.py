@@ -124,13 +124,18 @@ def test_compiled_gauss_newton_entries_match_the_numpy_reference(bonds, angles):
     import scipy.sparse as sp
     from asefilm.gelsolve import gel_gn_terms
     from asefilm.reference_confinement import gel_gn_reference
+    import dataclasses
     atoms = gel_only()
-    gel = atoms.calc.gel
     rng = np.random.default_rng(4)
+    gel = atoms.calc.gel
+    # stiffnesses that differ per term, so that each term must take its own
+    gel = dataclasses.replace(gel, k_bond=gel.k_bond * rng.uniform(0.5, 2.0, len(gel.bonds)),
+                              k_angle=gel.k_angle * rng.uniform(0.5, 2.0, len(gel.angles)))
     x = atoms.positions + 0.05 * rng.standard_normal(atoms.positions.shape)
     a = gel.angles[0]
     x[a[2]] = 2 * x[a[1]] - x[a[0]]  # one straight angle
     near = rng.random(len(x)) < 0.3
+    near[a[1]] = True  # its vertex near: the straight angle enters
     loc = np.full(len(x), -1)
     loc[near] = 3 * np.arange(int(near.sum()))
     n = 3 * int(near.sum())

@@ -1400,7 +1400,8 @@ def gel_gn_coo(bonds, k_bond, angles, k_angle, x, loc, near, do_bonds, do_angles
     """COO entries ``(rows, cols, vals)`` of the Gauss-Newton Hessian of the
     gel's bonds (``k_r n n^T``) and angles (``k_zeta grad(zeta) grad(zeta)^T``)
     over the members where ``near`` is True, at the local unknowns ``loc``
-    (first of three per sphere); members not ``near`` enter as fixed.
+    (first of three per sphere; every near sphere must have one,
+    ``loc >= 0``); members not ``near`` enter as fixed.
     Straight angles are bounded (``sin zeta >= 1e-3``).  The numpy original
     is :func:`asefilm.reference_confinement.gel_gn_reference`."""
     n = 0
