@@ -67,33 +67,27 @@ def advance(x, u, v, w, dt):
 
 
 @njit(**JIT)
-def _invalid_row(x, u, L, is_cell, i):
-    """The reason agent ``i`` is invalid (0 position, 1 director, 2 length), or -1."""
-    for a in range(3):
-        if not math.isfinite(x[i, a]):
-            return 0
-    s = 0.0
-    for a in range(3):
-        if not math.isfinite(u[i, a]):
-            return 1
-        s += u[i, a] * u[i, a]
-    if is_cell[i] and abs(math.sqrt(s) - 1.0) > 1e-6:
-        return 1
-    if not (L[i] >= 0.0) or not math.isfinite(L[i]):
-        return 2
-    return -1
-
-
-@njit(**JIT)
 def first_invalid(x, u, L, is_cell):
     """Index of the first agent with a non-finite position or director, a
     cell director off unit length by more than 1e-6, or a negative or
     non-finite length; -1 if all are valid.  Second value: the reason code
-    (0 position, 1 director, 2 length)."""
-    for i in range(x.shape[0]):
-        why = _invalid_row(x, u, L, is_cell, i)
-        if why >= 0:
-            return i, why
+    (0 position, 1 director, 2 length).  (The checks are written out here
+    and in :func:`sync_validated`: a shared row function, even inlined,
+    made this scan of 50,000 agents 8-9x slower, 1.3-1.5 against 0.16 ms.)"""
+    n = x.shape[0]
+    for i in range(n):
+        for a in range(3):
+            if not math.isfinite(x[i, a]):
+                return i, 0
+        s = 0.0
+        for a in range(3):
+            if not math.isfinite(u[i, a]):
+                return i, 1
+            s += u[i, a] * u[i, a]
+        if is_cell[i] and abs(math.sqrt(s) - 1.0) > 1e-6:
+            return i, 1
+        if not (L[i] >= 0.0) or not math.isfinite(L[i]):
+            return i, 2
     return -1, -1
 
 
@@ -117,23 +111,35 @@ def sync_validated(old_x, x, old_u, u, old_L, L, is_cell):
     and the changed agents (in a relaxation, the moving ones) are validated
     at the cost of a comparison, not of a check of every agent.  Returns
     ``(i, why)`` of the first invalid changed agent (the snapshot then holds
-    it), or ``(-1, -1)``.
+    it), or ``(-1, -1)``; third value: the number of agents copied.
     """
     n = x.shape[0]
+    copied = 0
     for i in range(n):
-        same = old_L[i] == L[i]
-        for a in range(3):
-            same = same and old_x[i, a] == x[i, a] and old_u[i, a] == u[i, a]
-        if same:
+        # one branch per agent (bitwise and: no short circuit)
+        if ((old_x[i, 0] == x[i, 0]) & (old_x[i, 1] == x[i, 1]) & (old_x[i, 2] == x[i, 2])
+                & (old_u[i, 0] == u[i, 0]) & (old_u[i, 1] == u[i, 1])
+                & (old_u[i, 2] == u[i, 2]) & (old_L[i] == L[i])):
             continue
         for a in range(3):
             old_x[i, a] = x[i, a]
             old_u[i, a] = u[i, a]
         old_L[i] = L[i]
-        why = _invalid_row(x, u, L, is_cell, i)
-        if why >= 0:
-            return i, why
-    return -1, -1
+        copied += 1
+        # the checks of first_invalid, written out (see there)
+        for a in range(3):
+            if not math.isfinite(x[i, a]):
+                return i, 0, copied
+        s = 0.0
+        for a in range(3):
+            if not math.isfinite(u[i, a]):
+                return i, 1, copied
+            s += u[i, a] * u[i, a]
+        if is_cell[i] and abs(math.sqrt(s) - 1.0) > 1e-6:
+            return i, 1, copied
+        if not (L[i] >= 0.0) or not math.isfinite(L[i]):
+            return i, 2, copied
+    return -1, -1, copied
 
 
 @njit(**JIT)
