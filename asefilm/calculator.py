@@ -129,6 +129,7 @@ class BiofilmCalculator(Calculator):
         self._snap = None
         self._compared = None
         self._is_cell = None
+        self._last_atoms = None
         #: an :class:`asefilm.gel.ActiveRegion` (or any ``fn(dyn, t, dt)``)
         #: that every integrator calls after each step; scenes set it
         self.active_region = None
@@ -217,8 +218,18 @@ class BiofilmCalculator(Calculator):
                              f"(species {CELL})")
 
     def calculate(self, atoms=None, properties=("energy",), system_changes=all_changes):
-        if atoms is None:
-            atoms = self.atoms
+        if atoms is None or (atoms is self._snap and atoms is not None):
+            # ASE's calc.get_property(name) without atoms passes the snapshot,
+            # which holds only what check_state compares: evaluate the Atoms
+            # of the last calculation instead, if it is still in that state
+            last = self._last_atoms
+            if last is None or self.check_state(last):
+                raise ValueError(
+                    "BiofilmCalculator: no Atoms in the state of the last calculation to "
+                    "evaluate; pass them: calc.get_property(name, atoms)")
+            atoms = last
+            system_changes = []
+        self._last_atoms = atoms
         # every result of a call comes from that call; one that raises (an
         # invalid agent, a kernel error) leaves no snapshot, so the next call
         # compares, and validates, everything again

@@ -18,7 +18,8 @@ def moduli(text):
         raise argparse.ArgumentTypeError(
             f"--moduli must be comma-separated numbers in Pa, got {text!r}") from None
     bad = [v for v in values if not 100.0 <= v <= 1e5]
-    if not values or bad or len(set(values)) != len(values):
+    # distinct as the output files name them (f"{E:g}Pa")
+    if not values or bad or len({f"{v:g}" for v in values}) != len(values):
         raise argparse.ArgumentTypeError(
             f"--moduli must be distinct gel moduli in [100, 1e5] Pa, got {text!r}")
     return values

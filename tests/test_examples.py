@@ -25,7 +25,7 @@ def test_sandwiched_example_grows_writes_and_reads_back(tmp_path):
     assert (tmp_path / "sandwiched-300Pa-final.xyz").stat().st_size > 0
 
 
-@pytest.mark.parametrize("bad", ["soft", "50", "300,2e5", ""])
+@pytest.mark.parametrize("bad", ["soft", "50", "300,2e5", "", "300,300.0001"])
 def test_example_moduli_are_checked(tmp_path, bad):
     out = run("grow_embedded.py", "--moduli", bad, "--outdir", str(tmp_path), cwd=tmp_path)
     assert out.returncode == 2

@@ -487,3 +487,18 @@ def test_differ_is_not_array_equal():
              (np.arange(5.0).astype(">f8"), np.arange(1.0, 6.0).astype(">f8"))]
     for x, y in cases:
         assert _differ(x, y) == (not np.array_equal(x, y)), (x, y)
+
+
+def test_properties_without_atoms_use_the_last_atoms(gi):
+    """ASE's calc.get_property(name) without atoms evaluates the Atoms of the
+    last calculation (in a gel scene the snapshot lacks arrays it needs)."""
+    atoms = _copy_with_calc(gi)
+    E = atoms.get_potential_energy()
+    s = atoms.calc.get_stress()
+    np.testing.assert_array_equal(s, atoms.get_stress())
+    assert atoms.calc.get_potential_energy() == E
+    # the Atoms moved on since: no silent evaluation of another state
+    atoms.arrays["positions"][np.flatnonzero(~atoms.arrays["anchored"])[0], 0] += 0.01
+    atoms.calc.results.pop("stress", None)
+    with pytest.raises(ValueError, match="pass them"):
+        atoms.calc.get_stress()

@@ -1384,18 +1384,6 @@ def _gn_block(k, la, ja, lb, jb, rows, cols, vals, pos):
 
 
 @njit(**JIT)
-def _gn_members(k, mem, J, m, loc, near, rows, cols, vals, pos):
-    """The blocks ``k J_p J_q^T`` of a term's ``m`` members that are near."""
-    for p in range(m):
-        if not near[mem[p]]:
-            continue
-        for q in range(m):
-            if near[mem[q]]:
-                pos = _gn_block(k, loc[mem[p]], J[p], loc[mem[q]], J[q], rows, cols, vals, pos)
-    return pos
-
-
-@njit(**JIT)
 def gel_gn_coo(bonds, k_bond, angles, k_angle, x, loc, near, do_bonds, do_angles):
     """COO entries ``(rows, cols, vals)`` of the Gauss-Newton Hessian of the
     gel's bonds (``k_r n n^T``) and angles (``k_zeta grad(zeta) grad(zeta)^T``)
@@ -1437,7 +1425,15 @@ def gel_gn_coo(bonds, k_bond, angles, k_angle, x, loc, near, do_bonds, do_angles
             J[1, 2] = d2 / r
             mem[0] = i
             mem[1] = j
-            pos = _gn_members(k_bond[t], mem, J, 2, loc, near, rows, cols, vals, pos)
+            # the member loops written out for bonds and angles: a shared
+            # function made the assembly 10-35 % slower
+            for p in range(2):
+                if not near[mem[p]]:
+                    continue
+                for q in range(2):
+                    if near[mem[q]]:
+                        pos = _gn_block(k_bond[t], loc[mem[p]], J[p], loc[mem[q]], J[q],
+                                        rows, cols, vals, pos)
     if do_angles:
         for t in range(angles.shape[0]):
             ia = angles[t, 0]
@@ -1472,5 +1468,11 @@ def gel_gn_coo(bonds, k_bond, angles, k_angle, x, loc, near, do_bonds, do_angles
             mem[0] = ia
             mem[1] = iv
             mem[2] = ic
-            pos = _gn_members(k_angle[t], mem, J, 3, loc, near, rows, cols, vals, pos)
+            for p in range(3):
+                if not near[mem[p]]:
+                    continue
+                for q in range(3):
+                    if near[mem[q]]:
+                        pos = _gn_block(k_angle[t], loc[mem[p]], J[p], loc[mem[q]], J[q],
+                                        rows, cols, vals, pos)
     return rows, cols, vals
