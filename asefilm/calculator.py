@@ -219,16 +219,19 @@ class BiofilmCalculator(Calculator):
 
     def calculate(self, atoms=None, properties=("energy",), system_changes=all_changes):
         if atoms is None or (atoms is self._snap and atoms is not None):
-            # ASE's calc.get_property(name) without atoms passes the snapshot,
-            # which holds only what check_state compares: evaluate the Atoms
-            # of the last calculation instead, if it is still in that state
+            # ASE's calc.get_property(name) without atoms passes the snapshot
+            # of the last calculation's state, which holds only what
+            # check_state compares: evaluate the Atoms of that calculation if
+            # they are still in that state, else the snapshot itself where it
+            # is enough (no gel network, whose arrays it lacks)
             last = self._last_atoms
-            if last is None or self.check_state(last):
+            if last is not None and not self.check_state(last):
+                atoms = last
+                system_changes = []
+            elif self.gel is not None or atoms is None:
                 raise ValueError(
                     "BiofilmCalculator: no Atoms in the state of the last calculation to "
                     "evaluate; pass them: calc.get_property(name, atoms)")
-            atoms = last
-            system_changes = []
         self._last_atoms = atoms
         # every result of a call comes from that call; one that raises (an
         # invalid agent, a kernel error) leaves no snapshot, so the next call

@@ -429,3 +429,21 @@ def test_near_parallel_forces_and_torques_are_energy_derivatives(theta):
             for c in range(3):
                 assert fd_force(atoms, a, c, 1e-7) == pytest.approx(F[a, c], abs=tol)
                 assert fd_torque(atoms, a, c, 1e-7) == pytest.approx(T[a, c], abs=tol)
+
+
+def test_properties_without_atoms_are_those_of_the_last_state():
+    """As ASE's calculators: calc.get_property(name) without atoms is the
+    value at the state of the last calculation, also after the Atoms moved on."""
+    atoms = pair([0, 1.5, 0], [1, 0, 0], [1, 0, 0], 2.0, 2.0)
+    E = atoms.get_potential_energy()
+    F = atoms.get_forces()
+    calc = atoms.calc
+    np.testing.assert_array_equal(calc.get_forces(), F)
+    atoms.arrays["positions"][1, 1] -= 0.1  # moved, not evaluated
+    calc.results.pop("stress", None)
+    s = calc.get_stress()  # of the last state
+    ref = atoms.copy()
+    ref.positions[1, 1] += 0.1
+    ref.calc = BiofilmCalculator(P)
+    np.testing.assert_allclose(s, ref.get_stress(), rtol=1e-13, atol=1e-15)
+    assert calc.get_potential_energy() == E
