@@ -262,7 +262,7 @@ class BiofilmCalculator(Calculator):
             # the same agents, found by check_state to differ in positions,
             # directors or lengths only: the changed agents are copied into
             # the snapshot and checked (those a relaxation moves), not all
-            i, why, copied = sync_validated(snap.arrays["positions"], atoms.positions,
+            i, why = sync_validated(snap.arrays["positions"], atoms.positions,
                                     snap.arrays["director"], atoms.arrays["director"],
                                     snap.arrays["length"], atoms.arrays["length"],
                                     snap.arrays["species"] == CELL

@@ -492,15 +492,13 @@ class H5MDWriter:
             # drop a frame cut by a crash (values written, step not yet extended)
             self._repair(f)
             check_layout(f, path)
-            par = f["parameters"]
-            stored = json.loads(_json_attr(par, "model"))
-            stored.setdefault("closest_point_eps", 0.0)  # as _parameters
+            stored = _stored_model(f)
             mine = self.dyn.params.to_dict()
             diff = sorted(k for k in set(stored) | set(mine) if stored.get(k) != mine.get(k))
             if diff:
                 raise TrajectoryError(f"{path}: cannot resume: model parameters {diff} differ "
                                       f"from the run that wrote the file")
-            sset = json.loads(_json_attr(par, "settings", "{}"))
+            sset = json.loads(_json_attr(f["parameters"], "settings", "{}"))
             mset = self._settings()
             diff = sorted(k for k in mset if k in sset and sset[k] != mset[k])
             if diff:
@@ -717,10 +715,15 @@ def _parameters(f, path):
     if "parameters" not in f or "model" not in f["parameters"].attrs:
         raise TrajectoryError(f"{path}: /parameters has no 'model' attribute "
                               f"(JSON of asefilm.Parameters.to_dict())")
+    return Parameters.from_dict(_stored_model(f))
+
+
+def _stored_model(f) -> dict:
+    """The model parameters a file stores (``Parameters.to_dict()``); files
+    written before the regularised closest points ran the paper's (0)."""
     model = json.loads(_json_attr(f["parameters"], "model"))
-    # files written before the regularised closest points ran the paper's
     model.setdefault("closest_point_eps", 0.0)
-    return Parameters.from_dict(model)
+    return model
 
 
 def read_frame(path, k=-1, *, stress=False) -> Atoms:

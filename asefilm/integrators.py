@@ -746,13 +746,10 @@ class ImplicitDynamics(_Scheme):
         # larger than its moving gel copies nothing
         atoms.arrays["positions"][imov] = x0[imov] + qt
         atoms.arrays["director"][irot] = _rotate(u0[irot], qr)
-        calls = getattr(calc, "stats", {}).get("calls")
-        E = calc.get_property("energy", atoms)
+        E = self._energy()
         # one evaluation fills every result: no second and third state check
         F = calc.results["forces"]
         M = calc.results["torques"]
-        # evaluations made (a state the calculator holds already costs none)
-        self.nevaluations += 1 if calls is None else calc.stats["calls"] - calls
         Aq = sysd["diag"] * q if A is None else A @ q
         phi = (E - E0) + 0.5 * _dot(q, Aq) / dt - _dot(sysd["fnc"], q)
         g = Aq / dt - sysd["fnc"]
@@ -762,6 +759,16 @@ class ImplicitDynamics(_Scheme):
         rr = np.linalg.norm(g[nt:].reshape(-1, 3), axis=1) / sysd["lever"]
         res = max(rt.max() if len(rt) else 0.0, rr.max() if len(rr) else 0.0)
         return phi, g, res
+
+    def _energy(self):
+        """The calculator's energy at the present state, counted in
+        ``nevaluations`` as the evaluations it made (a state it holds
+        already costs none)."""
+        calc = self.atoms.calc
+        calls = getattr(calc, "stats", {}).get("calls")
+        E = calc.get_property("energy", self.atoms)
+        self.nevaluations += 1 if calls is None else calc.stats["calls"] - calls
+        return E
 
     def _stiffness_diagonal(self, sysd):
         """Estimate (pN/um per translation, pN um per rotation) of the diagonal
@@ -1117,9 +1124,7 @@ class ImplicitDynamics(_Scheme):
             xf, xm = self._noise()
             x0 = atoms.positions.copy()
             u0 = atoms.arrays["director"].copy()
-            calls = getattr(calc, "stats", {}).get("calls")
-            E0 = calc.get_property("energy", atoms)
-            self.nevaluations += 1 if calls is None else calc.stats["calls"] - calls
+            E0 = self._energy()
             try:
                 q, res, ok, sysd = self._solve(dt, xf, xm, x0, u0, E0)
             except _TooFar:  # an iterate left the displacement bound: halve at once

@@ -111,10 +111,9 @@ def sync_validated(old_x, x, old_u, u, old_L, L, is_cell):
     and the changed agents (in a relaxation, the moving ones) are validated
     at the cost of a comparison, not of a check of every agent.  Returns
     ``(i, why)`` of the first invalid changed agent (the snapshot then holds
-    it), or ``(-1, -1)``; third value: the number of agents copied.
+    it), or ``(-1, -1)``.
     """
     n = x.shape[0]
-    copied = 0
     for i in range(n):
         # one branch per agent (bitwise and: no short circuit)
         if ((old_x[i, 0] == x[i, 0]) & (old_x[i, 1] == x[i, 1]) & (old_x[i, 2] == x[i, 2])
@@ -125,21 +124,20 @@ def sync_validated(old_x, x, old_u, u, old_L, L, is_cell):
             old_x[i, a] = x[i, a]
             old_u[i, a] = u[i, a]
         old_L[i] = L[i]
-        copied += 1
         # the checks of first_invalid, written out (see there)
         for a in range(3):
             if not math.isfinite(x[i, a]):
-                return i, 0, copied
+                return i, 0
         s = 0.0
         for a in range(3):
             if not math.isfinite(u[i, a]):
-                return i, 1, copied
+                return i, 1
             s += u[i, a] * u[i, a]
         if is_cell[i] and abs(math.sqrt(s) - 1.0) > 1e-6:
-            return i, 1, copied
+            return i, 1
         if not (L[i] >= 0.0) or not math.isfinite(L[i]):
-            return i, 2, copied
-    return -1, -1, copied
+            return i, 2
+    return -1, -1
 
 
 @njit(**JIT)
