@@ -62,6 +62,31 @@ class Growth:
         self.rng = state["rng"]
         self.rng.bit_generator.state = state["rng_state"]
 
+    def time_to_division(self, atoms: Atoms, after: float = -1.0) -> float:
+        """Growth time (s) until the first cell of ``atoms`` reaches ``Lmax``.
+
+        ``ln((Lmax + 4R/3)/(L + 4R/3))/gamma``, the least over the cells
+        that grow (0 for a cell already at ``Lmax``) of those later than
+        ``after`` (s; default: all); ``inf`` without division or elongation,
+        or when there is none.  A scheme that must treat a division's step
+        specially (:class:`~asefilm.integrators.ImplicitDynamics`) ends a
+        step just short of it.  (The daughters' own divisions, a doubling
+        time later, are not among these.)
+        """
+        if not (self.elongation and self.division):
+            return math.inf
+        p = self.params
+        cells = atoms.arrays["species"] == CELL
+        g = atoms.arrays["growth_rate"][cells]
+        grows = g > 0
+        if not np.any(grows):
+            return math.inf
+        k = 4.0 * p.R / 3.0
+        L = np.minimum(atoms.arrays["length"][cells][grows], p.Lmax)
+        t = np.log((p.Lmax + k) / (L + k)) / g[grows]
+        t = t[t > after]
+        return float(t.min()) if len(t) else math.inf
+
     def __call__(self, atoms: Atoms, t: float, dt: float) -> int:
         """Grow cells of ``atoms`` from time ``t`` over ``dt``; return the number of divisions."""
         if not self.elongation:

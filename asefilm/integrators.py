@@ -441,6 +441,18 @@ class ImplicitDynamics(_Scheme):
     in ``maxiter`` iterations, or whose step moves a point farther than
     ``max_displacement``, is retried with half the step; below
     ``min_timestep`` the run stops with :class:`ImplicitSolveError`.
+    After a step shorter than ``timestep`` the next is twice as long, four
+    times when it was taken at the first try and moved no point more than
+    ``max_displacement/8`` (the climb back after a fast rearrangement).  A
+    step across a division (:meth:`~asefilm.growth.Growth.time_to_division`)
+    ends just short of it, and the division's own step starts at twice the
+    step that the last division's took, instead of halving down to it from
+    the long step each time (on a 16 um G-I box in a 30 kPa gel, dt = 30 s,
+    ftol 1 pN, c = 1000, ``maxiter`` 80, to 16 cells, seeds 0-5: 20,828-27,388
+    evaluations, mean 23,321, against 29,550-37,126, mean 33,316, with the
+    doubling alone; the 10 um box of the accuracy study at 100 kPa, 6 seeds
+    to 6 cells, gave the same errors against its reference with either,
+    ``benchmarks/results/accuracy-controller-100kPa-6seeds*.json``).
     Growth and division over the step act *before* the solve (a retried
     step restores the state of ``t`` and grows again over the shorter step),
     so the solve relaxes the lengths of ``t + dt`` and the state that
@@ -501,8 +513,8 @@ class ImplicitDynamics(_Scheme):
         Default ``1e-6 timestep``.
     max_displacement : float, um
         Largest move of a point in one step before the step is halved
-        (an iterate beyond it abandons the solve at once); after a halved
-        step the next one is twice as long, up to ``timestep``.  Default
+        (an iterate beyond it abandons the solve at once); the steps then
+        grow back (above) up to ``timestep``.  Default
         ``R - Rc``, the soft shell: a fast rearrangement (after a division
         under confinement) is then followed over several shorter steps
         rather than jumped in one, which can land in another local minimum
@@ -642,6 +654,7 @@ class ImplicitDynamics(_Scheme):
         self._kscale = 1.0 if preconditioner else 0.0
         self.predictor = bool(predictor)
         self._dt_next = None
+        self._dt_division = None
         self.maxiter = maxiter
         self.niterations = 0
         self.nevaluations = 0
@@ -798,6 +811,8 @@ class ImplicitDynamics(_Scheme):
     #: 16 um G-I box, 100 kPa, to 4 cells: 1 layer saved 7 % of the evaluations
     #: and made each factorisation 6x dearer, 81 against 12 ms)
     GEL_LAYERS = 0
+    #: a division due within this fraction of ``timestep`` is at a step's start
+    DIVISION_AT_START = 1e-6
 
     def _contact_preconditioner(self, sysd, s, dt):
         """The initial inverse Hessian of the L-BFGS solve near the cells.
@@ -1059,6 +1074,13 @@ class ImplicitDynamics(_Scheme):
             self.nnonsmooth += 1
         return y / s, res, res <= self.ftol or stalled, sysd
 
+    def _time_to_division(self, after=-1.0):
+        """Growth time until the next division later than ``after`` (inf:
+        none, or a growth callable without
+        :meth:`~asefilm.growth.Growth.time_to_division`)."""
+        ttd = getattr(self.growth, "time_to_division", None)
+        return math.inf if ttd is None else float(ttd(self.atoms, after))
+
     def _save(self):
         """What growth changes: the agents' arrays, info and the generator state."""
         atoms = self.atoms
@@ -1108,8 +1130,22 @@ class ImplicitDynamics(_Scheme):
             return self._explicit_step()
         atoms = self.atoms
         calc = atoms.calc
-        # after a halved step, grow back by a factor 2 per step
-        dt = self._clip_to_stop(self.dt if self._dt_next is None else min(self.dt, self._dt_next))
+        # after a shortened step, grow back by a factor 2 (or 4) per step
+        dt = self.dt if self._dt_next is None else min(self.dt, self._dt_next)
+        division = False
+        td = self._time_to_division()
+        if td <= self.DIVISION_AT_START * self.dt:
+            # a division at the start of this step: from the step that the
+            # last one took, twice as long (its halving ladder is not repeated)
+            division = True
+            if self._dt_division is not None:
+                dt = min(dt, 2.0 * self._dt_division)
+            td = self._time_to_division(after=self.DIVISION_AT_START * self.dt)
+        if td < dt:
+            # end the step just short of a division: the division's own step
+            # starts short (above), the state before it takes the long step
+            dt = td * (1.0 - 1e-9)
+        dt = self._clip_to_stop(dt)
         halved = False
         saved = self._save()
         while True:
@@ -1163,7 +1199,11 @@ class ImplicitDynamics(_Scheme):
         v[sysd["imov"]] = qt / dt
         w[sysd["irot"]] = qr / dt
         self.last_residual = res
-        if halved or self._dt_next is not None:
-            self._dt_next = 2.0 * dt if 2.0 * dt < self.dt else None
+        if division:
+            self._dt_division = dt
+        # the next step: twice this one, four times when it was taken at the
+        # first try and moved no point more than max_displacement/8
+        grow = 4.0 if not halved and dmax <= 0.125 * self.max_displacement else 2.0
+        self._dt_next = grow * dt if dt < self.dt and grow * dt < self.dt else None
         self.ndivisions += ndiv
         self._finish_step(v, w, dt, grow=False)

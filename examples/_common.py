@@ -54,6 +54,8 @@ def parser(description, cells=60, gel_extent=16.0, speedup=1e3, with_moduli=True
                          "evaluated: springs stand in for it in G-I, it is held fixed in "
                          "G-II); 0: all the gel moves")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--report", type=int, default=20,
+                    help="print a progress line every this many cells (0: none)")
     ap.add_argument("--interval", type=int, default=None,
                     help="steps between frames (default: 10 implicit, 400 adaptive)")
     ap.add_argument("--outdir", default="runs", help="where trajectories go")
@@ -76,10 +78,20 @@ def grow(atoms, name, args, callbacks=()):
                                  growth_speedup=args.growth_speedup)
     dyn.callbacks.extend(callbacks)
     t0 = time.perf_counter()
+    next_report = [args.report]
+
+    def progress(d):
+        if args.report > 0 and d.n_cells >= next_report[0]:
+            evals = f"  {d.nevaluations} evaluations" if hasattr(d, "nevaluations") else ""
+            print(f"  {name}: {d.n_cells} cells  t = {d.time / 3600:.2f} h  {d.nsteps} steps"
+                  f"{evals}  wall {time.perf_counter() - t0:.0f} s", flush=True)
+            while next_report[0] <= d.n_cells:
+                next_report[0] += args.report
+
     with H5MDWriter(path, dyn, mode="w", compression="gzip") as writer:
         interval = args.interval or (10 if scheme == "implicit" else 400)
         dyn.attach(writer, interval=interval)
-        reason = dyn.run_until(n_cells=args.cells)
+        reason = dyn.run_until(n_cells=args.cells, callback=progress)
         writer()
     wall = time.perf_counter() - t0
     cells = atoms.arrays["species"] == 0

@@ -37,6 +37,28 @@ def test_doubling_time_is_exact_for_any_step(dt):
     np.testing.assert_allclose(atoms.arrays["length"], grown, rtol=1e-12)
 
 
+def test_time_to_division_is_the_first_cell_to_reach_lmax():
+    rates = [1.3 * P.gamma0, 0.9 * P.gamma0, 0.0]
+    lengths = [P.L0, 0.5 * (P.L0 + P.Lmax), P.Lmax - 0.01]
+    atoms = make_cells([[0, 0, 0], [5, 0, 0], [10, 0, 0]], [[1, 0, 0]] * 3, lengths, P,
+                       growth_rates=rates)
+    g = Growth(P, np.random.default_rng(0))
+    k = 4 * P.R / 3
+    each = [math.log((P.Lmax + k) / (L + k)) / r for L, r in zip(lengths[:2], rates[:2])]
+    td = g.time_to_division(atoms)
+    assert td == pytest.approx(min(each), rel=1e-12)  # the non-growing cell never divides
+    assert g.time_to_division(atoms, after=td) == pytest.approx(max(each), rel=1e-12)
+    assert g.time_to_division(atoms, after=max(each)) == math.inf
+    # the division falls exactly there: none just before, one just after
+    before = atoms.copy()
+    assert g(before, 0.0, td * (1 - 1e-9)) == 0
+    assert g(atoms, 0.0, td * (1 + 1e-9)) == 1
+    assert Growth(P, np.random.default_rng(0), division=False).time_to_division(atoms) \
+        == math.inf
+    at_max = make_cells([[0, 0, 0]], [[1, 0, 0]], [P.Lmax + 0.1], P, growth_rates=[P.gamma0])
+    assert g.time_to_division(at_max) == 0.0
+
+
 def test_volume_grows_exponentially_when_division_is_blocked():
     atoms = single()
     g = atoms.arrays["growth_rate"][0]

@@ -387,6 +387,56 @@ def test_retried_implicit_steps_undo_growth_and_divisions():
     assert ref.bit_generator.state == growth.rng.bit_generator.state
 
 
+def test_implicit_steps_meet_divisions_at_their_start_and_grow_back():
+    """A step across a division ends just short of it, so every division
+    falls at a step's start; the division's step starts from twice the last
+    division's step; after a short step the next is at most 4x as long, 4x
+    only after a first-try step whose moves stayed within max_displacement/8."""
+    x = [(-1.3, 0.0, 0.0), (1.3, 0.4, 0.0), (0.0, 1.5, 0.6)]
+    u = [(1, 0.1, 0), (1, -0.2, 0.1), (0.3, 1, 0)]
+    atoms = make_cells(x, u, [3.4, 3.5, 3.3], P, seed=4)
+    atoms.calc = BiofilmCalculator(P)
+    OverdampedDynamics(atoms, 1.0, growth=False, noise=False, growth_speedup=300).run(300)
+    dyn = ImplicitDynamics(atoms, 600.0, seed=3, growth_speedup=1.0, noise=False,
+                           ftol=1e-4, max_displacement=0.05)
+    tries = []
+    solve = dyn._solve
+
+    def recording(dt, *args):
+        tries.append(dt)
+        return solve(dt, *args)
+
+    dyn._solve = recording
+    steps = []
+    for _ in range(40):
+        t0, n0 = dyn.time, dyn.ndivisions
+        x0, u0 = atoms.positions.copy(), atoms.arrays["director"].copy()
+        tries.clear()
+        dyn.run(1)
+        new = atoms.arrays["birth_time"][len(x0):] if dyn.ndivisions > n0 else []
+        m = len(x0)
+        cos = np.clip(np.einsum("ij,ij->i", atoms.arrays["director"][:m], u0), -1, 1)
+        move = (np.linalg.norm(atoms.positions[:m] - x0, axis=1)
+                + (atoms.arrays["length"][:m] / 2 + P.R) * np.arccos(cos))
+        steps.append(dict(t0=t0, dt=dyn.last_dt, births=list(new), move=move.max(),
+                          asked=tries[0], first_try=len(tries) == 1))
+    divs = [s for s in steps if s["births"]]
+    assert len(divs) >= 2
+    for s in divs:  # every division at the start of its step
+        assert np.all(np.abs(np.array(s["births"]) - s["t0"]) <= 1e-6 * 600.0)
+        # the step before ended just short of it
+        assert any(abs(q["t0"] + q["dt"] - s["t0"]) < 1e-9 * 600 for q in steps)
+    for a, b in zip(divs, divs[1:]):
+        assert b["asked"] <= 2.0 * a["dt"] * (1 + 1e-12)
+    for a, b in zip(steps, steps[1:]):
+        if a["dt"] < 600.0 and not (a["births"] or b["births"]) and b["asked"] < 600.0:
+            assert b["asked"] <= 4.0 * a["dt"] * (1 + 1e-12)
+            if b["asked"] > 2.0 * a["dt"] * (1 + 1e-9):
+                assert b["asked"] == pytest.approx(4.0 * a["dt"], rel=1e-12)
+                assert a["first_try"] and a["move"] <= 0.05 / 8 * (1 + 1e-6)
+    assert any(b["asked"] == pytest.approx(4.0 * a["dt"]) for a, b in zip(steps, steps[1:]))
+
+
 def test_lbfgs_backtracks_by_the_quadratic_model():
     """A first step 1e4x too long along a stiff axis: the safeguarded
     quadratic backtracking (at most a tenth per trial) reaches the Armijo
