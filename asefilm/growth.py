@@ -66,7 +66,7 @@ class Growth:
         """Growth time (s) until the first cell of ``atoms`` reaches ``Lmax``.
 
         ``ln((Lmax + 4R/3)/(L + 4R/3))/gamma``, the least over the cells
-        that grow (0 for a cell already at ``Lmax``) of those later than
+        that grow (0 for a cell at or past ``Lmax``) of those later than
         ``after`` (s; default: all); ``inf`` without division or elongation,
         or when there is none.  A scheme that must treat a division's step
         specially (:class:`~asefilm.integrators.ImplicitDynamics`) ends a
@@ -78,12 +78,12 @@ class Growth:
         p = self.params
         cells = atoms.arrays["species"] == CELL
         g = atoms.arrays["growth_rate"][cells]
-        grows = g > 0
-        if not np.any(grows):
-            return math.inf
+        L = atoms.arrays["length"][cells]
         k = 4.0 * p.R / 3.0
-        L = np.minimum(atoms.arrays["length"][cells][grows], p.Lmax)
-        t = np.log((p.Lmax + k) / (L + k)) / g[grows]
+        t = np.full(len(L), math.inf)
+        t[L >= p.Lmax] = 0.0  # divides at the next call, whatever its rate
+        grows = (g > 0) & (L < p.Lmax)
+        t[grows] = np.log((p.Lmax + k) / (L[grows] + k)) / g[grows]
         t = t[t > after]
         return float(t.min()) if len(t) else math.inf
 

@@ -563,7 +563,8 @@ class ImplicitDynamics(_Scheme):
         evaluation per step at its stability limit), and so are the next
         ones until every point is slow enough that a step of
         ``2 explicit_below`` moves it less than ``max_displacement/2``;
-        then the implicit steps resume from ``2 explicit_below``, doubling.
+        then the implicit steps resume from ``2 explicit_below`` and grow back
+        (above).
         Meant for a fast rearrangement (a daughter snapping round in a
         stiff gel), followed at the explicit limit instead of by implicit
         solves of hundreds of evaluations each.  Default 0 (never): on a
@@ -1076,7 +1077,8 @@ class ImplicitDynamics(_Scheme):
 
     def _time_to_division(self, after=-1.0):
         """Growth time until the next division later than ``after`` (inf:
-        none, or a growth callable without
+        none, or a growth callable without a method
+        ``time_to_division(atoms, after)``, as
         :meth:`~asefilm.growth.Growth.time_to_division`)."""
         ttd = getattr(self.growth, "time_to_division", None)
         return math.inf if ttd is None else float(ttd(self.atoms, after))
@@ -1131,21 +1133,24 @@ class ImplicitDynamics(_Scheme):
         atoms = self.atoms
         calc = atoms.calc
         # after a shortened step, grow back by a factor 2 (or 4) per step
-        dt = self.dt if self._dt_next is None else min(self.dt, self._dt_next)
+        planned = self.dt if self._dt_next is None else min(self.dt, self._dt_next)
+        dt = planned
         division = False
+        near = max(self.DIVISION_AT_START * self.dt, 2.0 * self.min_timestep)
         td = self._time_to_division()
-        if td <= self.DIVISION_AT_START * self.dt:
+        if td <= near:
             # a division at the start of this step: from the step that the
             # last one took, twice as long (its halving ladder is not repeated)
             division = True
             if self._dt_division is not None:
-                dt = min(dt, 2.0 * self._dt_division)
-            td = self._time_to_division(after=self.DIVISION_AT_START * self.dt)
+                dt = planned = min(dt, 2.0 * self._dt_division)
+            td = self._time_to_division(after=near)
         if td < dt:
             # end the step just short of a division: the division's own step
             # starts short (above), the state before it takes the long step
             dt = td * (1.0 - 1e-9)
         dt = self._clip_to_stop(dt)
+        cut = dt < planned  # shortened to meet a division or the stop time
         halved = False
         saved = self._save()
         while True:
@@ -1199,11 +1204,14 @@ class ImplicitDynamics(_Scheme):
         v[sysd["imov"]] = qt / dt
         w[sysd["irot"]] = qr / dt
         self.last_residual = res
-        if division:
-            self._dt_division = dt
-        # the next step: twice this one, four times when it was taken at the
-        # first try and moved no point more than max_displacement/8
-        grow = 4.0 if not halved and dmax <= 0.125 * self.max_displacement else 2.0
-        self._dt_next = grow * dt if dt < self.dt and grow * dt < self.dt else None
+        if halved or not cut:
+            if division:
+                self._dt_division = dt
+            # the next step: twice this one, four times when it was taken at
+            # the first try and moved no point more than max_displacement/8
+            grow = 4.0 if not halved and dmax <= 0.125 * self.max_displacement else 2.0
+            self._dt_next = grow * dt if dt < self.dt and grow * dt < self.dt else None
+        else:  # shortened only to meet a division or the stop time: the plan stands
+            self._dt_next = planned if planned < self.dt else None
         self.ndivisions += ndiv
         self._finish_step(v, w, dt, grow=False)

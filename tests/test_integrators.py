@@ -397,8 +397,10 @@ def test_implicit_steps_meet_divisions_at_their_start_and_grow_back():
     atoms = make_cells(x, u, [3.4, 3.5, 3.3], P, seed=4)
     atoms.calc = BiofilmCalculator(P)
     OverdampedDynamics(atoms, 1.0, growth=False, noise=False, growth_speedup=300).run(300)
-    dyn = ImplicitDynamics(atoms, 600.0, seed=3, growth_speedup=1.0, noise=False,
-                           ftol=1e-4, max_displacement=0.05)
+    T, md = 600.0, 0.05
+    dyn = ImplicitDynamics(atoms, T, seed=3, growth_speedup=1.0, noise=False, ftol=1e-4,
+                           max_displacement=md)
+    near = max(dyn.DIVISION_AT_START * T, 2 * dyn.min_timestep)
     tries = []
     solve = dyn._solve
 
@@ -411,6 +413,7 @@ def test_implicit_steps_meet_divisions_at_their_start_and_grow_back():
     for _ in range(40):
         t0, n0 = dyn.time, dyn.ndivisions
         x0, u0 = atoms.positions.copy(), atoms.arrays["director"].copy()
+        tds = (dyn._time_to_division(), dyn._time_to_division(after=near))
         tries.clear()
         dyn.run(1)
         new = atoms.arrays["birth_time"][len(x0):] if dyn.ndivisions > n0 else []
@@ -418,23 +421,38 @@ def test_implicit_steps_meet_divisions_at_their_start_and_grow_back():
         cos = np.clip(np.einsum("ij,ij->i", atoms.arrays["director"][:m], u0), -1, 1)
         move = (np.linalg.norm(atoms.positions[:m] - x0, axis=1)
                 + (atoms.arrays["length"][:m] / 2 + P.R) * np.arccos(cos))
+        cut = any(tries[0] == pytest.approx(td * (1 - 1e-9), rel=1e-12) for td in tds)
         steps.append(dict(t0=t0, dt=dyn.last_dt, births=list(new), move=move.max(),
-                          asked=tries[0], first_try=len(tries) == 1))
+                          asked=tries[0], first_try=len(tries) == 1, cut=cut))
     divs = [s for s in steps if s["births"]]
-    assert len(divs) >= 2
+    assert len(divs) >= 2 and any(s["cut"] for s in steps)
     for s in divs:  # every division at the start of its step
-        assert np.all(np.abs(np.array(s["births"]) - s["t0"]) <= 1e-6 * 600.0)
-        # the step before ended just short of it
-        assert any(abs(q["t0"] + q["dt"] - s["t0"]) < 1e-9 * 600 for q in steps)
-    for a, b in zip(divs, divs[1:]):
-        assert b["asked"] <= 2.0 * a["dt"] * (1 + 1e-12)
+        assert np.all(np.abs(np.array(s["births"]) - s["t0"]) <= near)
+    last = None
+    for s in divs:  # from twice the last division's step (one that was not cut short)
+        if last is not None:
+            assert s["asked"] <= 2.0 * last * (1 + 1e-12)
+        if not (s["cut"] and s["first_try"]):
+            last = s["dt"]
     for a, b in zip(steps, steps[1:]):
-        if a["dt"] < 600.0 and not (a["births"] or b["births"]) and b["asked"] < 600.0:
+        if (a["dt"] < T and not (a["births"] or b["births"] or b["cut"])
+                and not (a["cut"] and a["first_try"]) and b["asked"] < T):
             assert b["asked"] <= 4.0 * a["dt"] * (1 + 1e-12)
             if b["asked"] > 2.0 * a["dt"] * (1 + 1e-9):
                 assert b["asked"] == pytest.approx(4.0 * a["dt"], rel=1e-12)
-                assert a["first_try"] and a["move"] <= 0.05 / 8 * (1 + 1e-6)
-    assert any(b["asked"] == pytest.approx(4.0 * a["dt"]) for a, b in zip(steps, steps[1:]))
+                assert a["first_try"] and a["move"] <= md / 8 * (1 + 1e-6)
+
+
+def test_implicit_step_grows_back_4x_after_short_steps_that_barely_move():
+    atoms = make_cells([(0.0, 0.0, 0.0)], [(1, 0, 0)], [2.0], P)
+    atoms.calc = BiofilmCalculator(P)
+    dyn = ImplicitDynamics(atoms, 600.0, growth=False, noise=False)
+    dyn._dt_next = 1.0  # as after a halved step
+    taken = []
+    for _ in range(7):
+        dyn.run(1)
+        taken.append(dyn.last_dt)
+    assert taken == [1.0, 4.0, 16.0, 64.0, 256.0, 600.0, 600.0]
 
 
 def test_lbfgs_backtracks_by_the_quadratic_model():
