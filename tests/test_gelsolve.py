@@ -94,7 +94,8 @@ def test_two_grid_is_a_symmetric_positive_definite_operator():
 def test_multigrid_reaches_the_steps_of_the_contact_block_in_fewer_evaluations():
     out = {pc: scene_at(3, pc) for pc in ("multigrid", "contacts")}
     (a1, d1), (a2, d2) = out["multigrid"], out["contacts"]
-    assert d1.get_time() == d2.get_time()
+    # the same horizon (to the rounding of the steps' sum)
+    assert d1.get_time() == pytest.approx(d2.get_time(), rel=1e-13, abs=0)
     # both solve each step to 1e-3 pN against stiffnesses >= 100 pN/um
     # (as test_preconditioner: ~1e-5 um per step over ~100 steps)
     np.testing.assert_allclose(a1.positions, a2.positions, atol=2e-3)
