@@ -1076,6 +1076,11 @@ class ImplicitDynamics(_Scheme):
             self.nnonsmooth += 1
         return y / s, res, res <= self.ftol or stalled, sysd
 
+    def _grow_factor(self, halved, dmax):
+        """The next step over this one: 2, or 4 when this one was taken at
+        the first try and moved no point more than ``max_displacement/8``."""
+        return 4.0 if not halved and dmax <= 0.125 * self.max_displacement else 2.0
+
     def _time_to_division(self, after=-1.0):
         """Growth time until the next division later than ``after`` (inf:
         none, or a growth callable without a method
@@ -1208,9 +1213,7 @@ class ImplicitDynamics(_Scheme):
         if halved or not cut:
             if division:
                 self._dt_division = dt
-            # the next step: twice this one, four times when it was taken at
-            # the first try and moved no point more than max_displacement/8
-            grow = 4.0 if not halved and dmax <= 0.125 * self.max_displacement else 2.0
+            grow = self._grow_factor(halved, dmax)
             self._dt_next = grow * dt if dt < self.dt and grow * dt < self.dt else None
         else:  # shortened only to meet a division or the stop time: the plan stands
             self._dt_next = planned if planned < self.dt else None
