@@ -451,8 +451,9 @@ class ImplicitDynamics(_Scheme):
     ftol 1 pN, c = 1000, ``maxiter`` 80, to 16 cells, seeds 0-5: 20,828-30,725
     evaluations, mean 23,428, against 29,550-37,126, mean 33,316, with the
     doubling alone; in a 100 kPa gel, to 14 cells, not resolved: median
-    22,545 against 22,251, means 26,055 and 22,229; the 10 um box of the accuracy study at 100 kPa, 6 seeds
-    to 6 cells, gave the same errors against its reference with either,
+    22,545 against 22,251, means 26,055 and 22,229; the 10 um box of the
+    accuracy study at 100 kPa, 6 seeds to 6 cells, gave the same errors
+    against its reference with either,
     ``benchmarks/results/accuracy-controller-100kPa-6seeds*.json``).
     Growth and division over the step act *before* the solve (a retried
     step restores the state of ``t`` and grows again over the shorter step),

@@ -25,6 +25,18 @@ def moduli(text):
     return values
 
 
+def report_every(text):
+    """``--report N``: a progress line every N cells, N >= 0 (0: none)."""
+    try:
+        n = int(text)
+    except ValueError:
+        n = -1
+    if n < 0:
+        raise argparse.ArgumentTypeError(
+            f"--report must be a number of cells >= 0 (0: no progress lines), got {text!r}")
+    return n
+
+
 def parser(description, cells=60, gel_extent=16.0, speedup=1e3, with_moduli=True):
     ap = argparse.ArgumentParser(description=description,
                                  formatter_class=argparse.ArgumentDefaultsHelpFormatter)
@@ -54,7 +66,7 @@ def parser(description, cells=60, gel_extent=16.0, speedup=1e3, with_moduli=True
                          "evaluated: springs stand in for it in G-I, it is held fixed in "
                          "G-II); 0: all the gel moves")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--report", type=int, default=20,
+    ap.add_argument("--report", type=report_every, default=20,
                     help="print a progress line every this many cells (0: none)")
     ap.add_argument("--interval", type=int, default=None,
                     help="steps between frames (default: 10 implicit, 400 adaptive)")
@@ -81,7 +93,7 @@ def grow(atoms, name, args, callbacks=()):
     next_report = [args.report]
 
     def progress(d):
-        if args.report > 0 and d.n_cells >= next_report[0]:
+        if args.report and d.n_cells >= next_report[0]:
             evals = f"  {d.nevaluations} evaluations" if hasattr(d, "nevaluations") else ""
             print(f"  {name}: {d.n_cells} cells  t = {d.time / 3600:.2f} h  {d.nsteps} steps"
                   f"{evals}  wall {time.perf_counter() - t0:.0f} s", flush=True)

@@ -16,13 +16,20 @@ def run(script, *args, cwd):
 def test_sandwiched_example_grows_writes_and_reads_back(tmp_path):
     from asefilm.h5md import count_frames, read_frame
     out = run("grow_sandwiched.py", "--cells", "2", "--gel-extent", "10", "--height", "8",
-              "--moduli", "300", "--outdir", str(tmp_path), cwd=tmp_path)
+              "--moduli", "300", "--report", "1", "--outdir", str(tmp_path), cwd=tmp_path)
     assert out.returncode == 0, out.stderr
     assert "sandwiched-300Pa" in out.stdout and "cells" in out.stdout
+    assert "  sandwiched-300Pa: 2 cells  t = " in out.stdout  # the progress line
     path = str(tmp_path / "sandwiched-300Pa.h5")
     assert count_frames(path) >= 2
     assert sum(read_frame(path, -1).arrays["species"] == 0) >= 2
     assert (tmp_path / "sandwiched-300Pa-final.xyz").stat().st_size > 0
+
+
+def test_example_report_is_checked(tmp_path):
+    out = run("grow_embedded.py", "--report", "-5", "--outdir", str(tmp_path), cwd=tmp_path)
+    assert out.returncode == 2
+    assert "--report must be a number of cells >= 0" in out.stderr and "'-5'" in out.stderr
 
 
 @pytest.mark.parametrize("bad", ["soft", "50", "300,2e5", "", "300,300.0001"])
