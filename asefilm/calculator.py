@@ -218,7 +218,7 @@ class BiofilmCalculator(Calculator):
                              f"(species {CELL})")
 
     def calculate(self, atoms=None, properties=("energy",), system_changes=all_changes):
-        if atoms is None or (atoms is self._snap and atoms is not None):
+        if atoms is None or atoms is self._snap:
             # ASE's calc.get_property(name) without atoms passes the snapshot
             # of the last calculation's state, which holds only what
             # check_state compares: evaluate the Atoms of that calculation if
