@@ -438,6 +438,45 @@ class BiofilmCalculator(Calculator):
             out["cell_gel"] = (cells[i], gels[j], k, Jr, e)
         return out
 
+    def contact_hessians(self, atoms, step=1e-6):
+        """Exact contact Hessians at the state of ``atoms``, contact by contact.
+
+        Returns ``{"cell_cell": (i, j, H), "cell_gel": (i, j, H)}`` (terms the
+        scene lacks are absent) with atom indices and ``H`` (M, 12, 12) for
+        rod pairs over ``(x_i, theta_i, x_j, theta_j)``, (M, 9, 9) for a rod
+        and a sphere over ``(x_i, theta_i, y_j)``: the positive
+        semi-definite part of the Hessian of each contact's energy, Gauss-Newton
+        and geometric parts together (:mod:`asefilm.kernels.hessian`), by
+        central differences of its exact gradient with ``step`` (um, rad).
+        The implicit solve builds its preconditioner from it.
+        """
+        from .kernels.hessian import cellcell_hessians, cellgel_hessians
+        self.get_property("energy", atoms)  # neighbour lists of this state
+        p = self.params
+        species = atoms.arrays["species"]
+        cells = np.flatnonzero(species == CELL)
+        gels = np.flatnonzero(species == GEL)
+        x = np.ascontiguousarray(atoms.positions[cells])
+        u = np.ascontiguousarray(atoms.arrays["director"][cells])
+        h = 0.5 * atoms.arrays["length"][cells]
+        r = np.ascontiguousarray(atoms.arrays["radius"][cells])
+        out = {}
+        sqR = np.sqrt(p.R)
+        if "cell_cell" in self.terms and len(cells) and self._nl is not None:
+            i, j, H = cellcell_hessians(x, u, h, r, p.E0 * sqR, p.Ec * sqR, p.shell,
+                                        p.closest_point_eps, self._nl["offsets"],
+                                        self._nl["nbr"], step)
+            out["cell_cell"] = (cells[i], cells[j], H)
+        if "cell_gel" in self.terms and len(cells) and len(gels) and self._xl is not None:
+            if self._xl.get("subset") is not None:
+                gels = gels[self._xl["subset"]]
+            xs = np.ascontiguousarray(atoms.positions[gels])
+            rs = np.ascontiguousarray(atoms.arrays["radius"][gels])
+            i, j, H = cellgel_hessians(x, u, h, r, xs, rs, p.E0, p.Ec, p.Rc, p.gamma_cg,
+                                       self._xl["offsets"], self._xl["nbr"], step)
+            out["cell_gel"] = (cells[i], gels[j], H)
+        return out
+
     def network_parts(self, anchored):
         """``{"active", "frozen", ...}``: the network's terms with a member free
         to move and those among anchored spheres only (cached per anchored

@@ -57,6 +57,23 @@ def outer_coo(terms, k, rows, cols, vals):
             vals.append((k[ok, None, None] * Ja[ok, :, None] * Jb[ok, None, :]).ravel())
 
 
+def blocks_coo(firsts, H, rows, cols, vals):
+    """Append the COO entries of ``sum_c H_c``, ``H`` (M, w, w) over the
+    members' unknowns: ``firsts`` is ``[(first local unknown (M,), width), ...]``
+    in the order of ``H``'s rows; a member whose first unknown is -1 (fixed)
+    is left out (its rows and columns dropped)."""
+    idx = []
+    for la, w in firsts:
+        idx.append(np.where(la[:, None] >= 0, la[:, None] + np.arange(w), -1))
+    idx = np.concatenate(idx, axis=1)  # (M, w)
+    ok = (idx[:, :, None] >= 0) & (idx[:, None, :] >= 0)
+    r = np.broadcast_to(idx[:, :, None], H.shape)
+    c = np.broadcast_to(idx[:, None, :], H.shape)
+    rows.append(r[ok])
+    cols.append(c[ok])
+    vals.append(H[ok])
+
+
 def gel_gn_terms(net, x, loc, near, rows, cols, vals, *, bonds=True, angles=True):
     """Gauss-Newton entries of the gel's bonds and angles with a member in ``near``.
 

@@ -35,7 +35,7 @@ import numpy as np
 
 from .agents import CELL, GEL
 from .dynamics import OverdampedDynamics, SimulationUnstable
-from .gelsolve import gel_gn_terms, outer_coo
+from .gelsolve import blocks_coo, gel_gn_terms, outer_coo
 from .kernels.integrate import advance, step_displacements
 from .kernels.integrate import dot as _dot
 from .kernels.integrate import first_loop as _first_loop
@@ -814,6 +814,11 @@ class ImplicitDynamics(_Scheme):
     #: 16 um G-I box, 100 kPa, to 4 cells: 1 layer saved 7 % of the evaluations
     #: and made each factorisation 6x dearer, 81 against 12 ms)
     GEL_LAYERS = 0
+    #: the contacts' part of the contact block: ``"exact"``, the positive
+    #: semi-definite part of each contact's exact Hessian
+    #: (:meth:`BiofilmCalculator.contact_hessians`), or ``"gauss-newton"``,
+    #: ``k J J^T`` alone
+    CONTACT_HESSIAN = "exact"
     #: a division due within this fraction of ``timestep`` is at a step's start
     DIVISION_AT_START = 1e-6
 
@@ -822,9 +827,12 @@ class ImplicitDynamics(_Scheme):
 
         The unknowns of the cells and of the gel spheres in contact with them
         (and those within :attr:`GEL_LAYERS` bonds of these) get the matrix
-        ``Z/dt + H_GN``: their friction plus the Gauss-Newton Hessian of every
-        term among them, i.e. ``k J J^T`` for each cell-cell and cell-gel
-        contact (:meth:`BiofilmCalculator.contact_jacobians`), for each gel
+        ``Z/dt + H``: their friction plus, for each cell-cell and cell-gel
+        contact, the positive semi-definite part of its exact Hessian
+        (:meth:`BiofilmCalculator.contact_hessians`, with
+        :attr:`CONTACT_HESSIAN` = ``"exact"``, the default; ``"gauss-newton"``:
+        ``k J J^T`` alone, :meth:`BiofilmCalculator.contact_jacobians`), and
+        the Gauss-Newton Hessian of each gel
         bond (``k_r n n^T``) and bond angle (``k_zeta grad(zeta) grad(zeta)^T``)
         with a member in the set (terms reaching outside it enter with the
         outside fixed), and the exact 6x6 Hessian block of each cell's
@@ -849,7 +857,11 @@ class ImplicitDynamics(_Scheme):
             return None
         # any calculator may drive the dynamics; only the BiofilmCalculator
         # knows its contacts (others: the friction block alone)
-        jac = calc.contact_jacobians(atoms) if hasattr(calc, "contact_jacobians") else {}
+        hess = None
+        if self.CONTACT_HESSIAN == "exact" and hasattr(calc, "contact_hessians"):
+            hess = jac = calc.contact_hessians(atoms)
+        else:
+            jac = calc.contact_jacobians(atoms) if hasattr(calc, "contact_jacobians") else {}
         gel = getattr(calc, "gel", None)
         near = np.zeros(len(atoms), bool)
         if "cell_gel" in jac:
@@ -887,12 +899,22 @@ class ImplicitDynamics(_Scheme):
         vals.append(np.ones(len(missing)))
         # the contacts (cells with cells, gel and substrate) apart
         crow, ccol, cval = [], [], []
-        if "cell_cell" in jac:
-            i, j, k, Ji, Jj = jac["cell_cell"]
-            outer_coo([(loc[i], Ji), (loc[j], Jj)], k, crow, ccol, cval)
-        if "cell_gel" in jac:
-            i, j, k, Jr, e = jac["cell_gel"]
-            outer_coo([(loc[i], Jr), (np.where(near[j], loc[j], -1), e)], k, crow, ccol, cval)
+        if hess is not None:
+            if "cell_cell" in hess:
+                i, j, Hc = hess["cell_cell"]
+                blocks_coo([(loc[i], 6), (loc[j], 6)], Hc, crow, ccol, cval)
+            if "cell_gel" in hess:
+                i, j, Hc = hess["cell_gel"]
+                blocks_coo([(loc[i], 6), (np.where(near[j], loc[j], -1), 3)], Hc, crow, ccol,
+                           cval)
+        else:
+            if "cell_cell" in jac:
+                i, j, k, Ji, Jj = jac["cell_cell"]
+                outer_coo([(loc[i], Ji), (loc[j], Jj)], k, crow, ccol, cval)
+            if "cell_gel" in jac:
+                i, j, k, Jr, e = jac["cell_gel"]
+                outer_coo([(loc[i], Jr), (np.where(near[j], loc[j], -1), e)], k, crow, ccol,
+                          cval)
         terms = getattr(calc, "terms", ())
         if len(gels) and gel is not None:
             gel_gn_terms(self._moving_network(gel), atoms.positions, loc, near, rows, cols, vals,

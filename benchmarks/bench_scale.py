@@ -43,7 +43,7 @@ def peak_rss_mb():
 
 
 def run(cells, gel_extent, E_gel, timestep, ftol, speedup, seed, max_wall, report,
-        far_field=None, boundary="elastic", maxiter=80):
+        far_field=None, boundary="elastic", maxiter=80, contact_hessian="exact"):
     t0 = time.perf_counter()
     atoms = scenes.embedded(seed=seed, gel_extent=gel_extent, E_gel=E_gel,
                             far_field=far_field or None, far_field_boundary=boundary)
@@ -52,6 +52,7 @@ def run(cells, gel_extent, E_gel, timestep, ftol, speedup, seed, max_wall, repor
     ngel = int(np.sum(atoms.arrays["species"] == 1))
     dyn = ImplicitDynamics(atoms, timestep, seed=seed, ftol=ftol, growth_speedup=speedup,
                            maxiter=maxiter)
+    dyn.CONTACT_HESSIAN = contact_hessian
     log = []
     next_report = [report]
 
@@ -91,6 +92,7 @@ def run(cells, gel_extent, E_gel, timestep, ftol, speedup, seed, max_wall, repor
                 evaluations=dyn.nevaluations, peak_rss_mb=peak_rss_mb(),
                 gyration_radius_um=rg, boundary_error_estimate=box_err,
                 far_field=far_field or 0.0, far_field_boundary=boundary,
+                contact_hessian=contact_hessian,
                 far_field_error=ff_err,
                 closest_point_eps=atoms.calc.params.closest_point_eps,
                 active_gel=int(np.sum(~atoms.arrays["anchored"][:ngel])),
@@ -117,12 +119,16 @@ def main(argv=None):
                     help="L-BFGS iterations before a solve is retried at half the step")
     ap.add_argument("--far-field-boundary", choices=("elastic", "fixed"), default="elastic",
                     help="surface of the moving gel (asefilm.gel.ActiveRegion)")
+    ap.add_argument("--contact-hessian", choices=("exact", "gauss-newton"), default="exact",
+                    help="contacts in the solve's preconditioner "
+                         "(ImplicitDynamics.CONTACT_HESSIAN)")
     ap.add_argument("--smoke", action="store_true", help="2 cells in a 10 um gel (seconds)")
     a = ap.parse_args(argv)
     if a.smoke:
         a.cells, a.gel_extent, a.report, a.max_wall = 2, 10.0, 1, 120.0
     row = run(a.cells, a.gel_extent, a.E_gel, a.timestep, a.ftol, a.growth_speedup, a.seed,
-              a.max_wall, a.report, a.far_field, a.far_field_boundary, a.maxiter)
+              a.max_wall, a.report, a.far_field, a.far_field_boundary, a.maxiter,
+              a.contact_hessian)
     print(f"\nG-I, E_gel = {row['E_gel_Pa']:g} Pa, {row['gel_particles']} gel particles "
           f"({row['gel_extent_um']:g} um box), implicit dt = {row['timestep_s']:g} s, "
           f"ftol = {row['ftol_pN']:g} pN, c = {row['growth_speedup']:g}, "

@@ -8,7 +8,7 @@ import pytest
 from asefilm import BiofilmCalculator, Parameters, make_cells, scenes
 from asefilm.integrators import ImplicitDynamics, _rotate
 from asefilm.kernels import cellgel as CG
-from asefilm.kernels.hessian import cellgel_jacobians
+from asefilm.kernels.hessian import cellgel_hessians, cellgel_jacobians
 from asefilm.reference import hertz_reference, regularised_closest_points_reference
 
 P = Parameters()
@@ -96,6 +96,115 @@ def test_cell_gel_jacobian_and_stiffness(delta):
         assert kfd < 0 and k[0] == 0.0
 
 
+def second_differences(E, n, h):
+    """Central second differences of ``E(q)`` at ``q = 0``, symmetrised."""
+    H = np.zeros((n, n))
+    for a in range(n):
+        for b in range(a, n):
+            v = []
+            for sa, sb in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
+                q = np.zeros(n)
+                q[a] += sa * h
+                q[b] += sb * h
+                v.append(E(q))
+            H[a, b] = H[b, a] = (v[0] - v[1] - v[2] + v[3]) / (4 * h * h)
+    return H
+
+
+def psd_part(H):
+    w, V = np.linalg.eigh(0.5 * (H + H.T))
+    return V @ np.diag(np.maximum(w, 0.0)) @ V.T
+
+
+def rod_pair(angle, lateral, offset=0.3):
+    """Two rods side by side, ``lateral`` apart, the second turned by ``angle``
+    (rad) in the plane of both and shifted ``offset`` along the first."""
+    u1 = unit([1.0, 0.2, 0.1])
+    side = unit(np.cross(u1, [0.0, 0.0, 1.0]))
+    u2 = math.cos(angle) * u1 + math.sin(angle) * side
+    x1 = np.array([0.1, 0.2, 0.3])
+    x2 = x1 + offset * u1 + lateral * unit(np.cross(u1, side))
+    atoms = make_cells([x1, x2], [u1, u2], [2.0, 2.4], P)
+    atoms.calc = BiofilmCalculator(P)
+    return atoms
+
+
+@pytest.mark.parametrize("config", ["crossing-shell", "crossing-core", "parallel-1deg",
+                                    "parallel-0.01deg"])
+def test_cell_cell_hessian_is_the_psd_part_of_the_energy_curvature(config):
+    """The contact block's rod-rod Hessian against second differences of the
+    calculator's energy over ``(x_1, theta_1, x_2, theta_2)`` (rotation
+    vectors, as the solve's unknowns); for nearly parallel rods the motion of
+    the closest points along the rods makes it far larger than its
+    Gauss-Newton part."""
+    atoms = {"crossing-shell": lambda: pair(1.45), "crossing-core": lambda: pair(0.9),
+             "parallel-1deg": lambda: rod_pair(math.radians(1.0), 1.4),
+             "parallel-0.01deg": lambda: rod_pair(math.radians(0.01), 1.4)}[config]()
+    x0 = atoms.positions.copy()
+    u0 = atoms.arrays["director"].copy()
+
+    def E(q):
+        atoms.positions = x0 + np.stack([q[0:3], q[6:9]])
+        atoms.arrays["director"] = _rotate(u0, np.stack([q[3:6], q[9:12]]))
+        return atoms.get_potential_energy()
+
+    fd = second_differences(E, 12, 1e-5 if config != "parallel-0.01deg" else 2e-7)
+    E(np.zeros(12))
+    i, j, H = atoms.calc.contact_hessians(atoms)["cell_cell"]
+    assert list(i) == [0] and list(j) == [1]
+    ref = psd_part(fd)
+    # second differences: O(h^2 E^(4)) and round-off 1e-16 E / h^2, both
+    # below 1e-4 of the largest entry here
+    np.testing.assert_allclose(H[0], ref, atol=1e-4 * np.abs(ref).max())
+    i, j, k, Ji, Jj = atoms.calc.contact_jacobians(atoms)["cell_cell"]
+    J = np.concatenate([Ji[0], Jj[0]])
+    gn = k[0] * np.outer(J, J)
+    missed = np.abs(ref - gn).max() / np.abs(ref).max()
+    if config.startswith("parallel"):
+        # the curvature that the Gauss-Newton block lacks dominates
+        assert missed > 0.5
+    assert np.all(np.linalg.eigvalsh(H[0]) >= -1e-9 * np.abs(H[0]).max())
+
+
+@pytest.mark.parametrize("where, delta", [("side", 0.02), ("side", 0.2), ("side", 0.45),
+                                          ("cap", 0.2)])
+def test_cell_gel_hessian_is_the_psd_part_of_the_energy_curvature(where, delta):
+    """Rod-sphere contact: the kernel's 9x9 block against second differences of
+    the energy of :func:`asefilm.kernels.cellgel.cell_gel` over ``(x, theta,
+    y)``; at 0.02 um the adhesion makes the curvature indefinite and the
+    block keeps its positive part."""
+    u = unit([1.0, 0.4, -0.3])
+    side = unit(np.cross(u, [0, 0, 1.0]))
+    x0 = np.array([0.2, -0.1, 0.3])
+    if where == "side":
+        y0 = x0 + 0.3 * u + (P.R + 1.0 - delta) * side
+    else:  # beyond the end of the segment, off the axis
+        y0 = x0 + (1.0 + (P.R + 1.0 - delta) * 0.8) * u + (P.R + 1.0 - delta) * 0.6 * side
+    args = dict(E0=P.E0, Ec=P.Ec, Rc=P.Rc, gamma_cg=P.gamma_cg)
+
+    def E(q):
+        out = CG.cell_gel((x0 + q[:3])[None], _rotate(u[None], q[None, 3:6]), [2.0], [P.R],
+                          (y0 + q[6:9])[None], [1.0], **args)
+        return out[0].sum() + out[1].sum()
+
+    fd = second_differences(E, 9, 1e-5)
+    i, j, H = cellgel_hessians(x0[None], u[None], np.array([1.0]), np.array([P.R]), y0[None],
+                               np.array([1.0]), P.E0, P.Ec, P.Rc, P.gamma_cg,
+                               np.array([0, 1]), np.array([0]), 1e-6)
+    assert list(i) == [0] and list(j) == [0]
+    w = np.linalg.eigvalsh(fd)
+    if delta == 0.02:
+        assert w.min() < -1.0  # the adhesion: a negative curvature, dropped
+    ref = psd_part(fd)
+    np.testing.assert_allclose(H[0], ref, atol=1e-4 * np.abs(ref).max())
+
+
+def test_contact_hessians_of_rods_apart_are_empty():
+    atoms = pair(1.7)  # 2R = 1.6: apart
+    i, j, H = atoms.calc.contact_hessians(atoms)["cell_cell"]
+    assert len(i) == 0 and H.shape == (0, 12, 12)
+
+
 def dense_preconditioner(dyn, sysd, s, dt):
     """The matrix the preconditioner inverts, assembled term by term in the
     solve's unknowns, densely: on the cells and the gel spheres touching
@@ -123,10 +232,27 @@ def dense_preconditioner(dyn, sysd, s, dt):
                     rb = np.array(idx[b])
                     Pm[np.ix_(ra, rb)] += k * np.outer(Ja[:len(ra)], Jb[:len(rb)])
 
-    for a, b, k, Ja, Jb in zip(*jac.get("cell_cell", [()] * 5)):
-        add([(int(a), Ja), (int(b), Jb)], k)
-    for a, g, k, Jr, e in zip(*jac.get("cell_gel", [()] * 5)):
-        add([(int(a), Jr), (int(g), e)], k)
+    if dyn.CONTACT_HESSIAN == "exact":
+        hess = atoms.calc.contact_hessians(atoms)
+
+        def add_block(members, H):
+            # members: [(atom, its number of unknowns in H)], in H's order
+            at = np.cumsum([0] + [w for _, w in members])
+            for (a, wa), oa in zip(members, at):
+                for (b, wb), ob in zip(members, at):
+                    if a in idx and b in idx:
+                        ra, rb = np.array(idx[a]), np.array(idx[b])
+                        Pm[np.ix_(ra, rb)] += H[oa:oa + len(ra), ob:ob + len(rb)]
+
+        for a, b, H in zip(*hess.get("cell_cell", [()] * 3)):
+            add_block([(int(a), 6), (int(b), 6)], H)
+        for a, g, H in zip(*hess.get("cell_gel", [()] * 3)):
+            add_block([(int(a), 6), (int(g), 3)], H)
+    else:
+        for a, b, k, Ja, Jb in zip(*jac.get("cell_cell", [()] * 5)):
+            add([(int(a), Ja), (int(b), Jb)], k)
+        for a, g, k, Jr, e in zip(*jac.get("cell_gel", [()] * 5)):
+            add([(int(a), Jr), (int(g), e)], k)
     gel = atoms.calc.gel
     x = atoms.positions
     for (i, j), k in zip(gel.bonds, gel.k_bond):
@@ -158,11 +284,13 @@ def grown(scene, ncells, **kw):
     return atoms, dyn
 
 
+@pytest.mark.parametrize("contacts", ["exact", "gauss-newton"])
 @pytest.mark.parametrize("scene", ["embedded", "sandwiched"])
-def test_preconditioner_applies_the_exact_inverse(scene):
+def test_preconditioner_applies_the_exact_inverse(scene, contacts, monkeypatch):
     """In scaled variables ``y = s q`` the preconditioner is
     ``d -> s P^-1 (s d)`` for the matrix ``P`` above (the identity in ``y``
-    on the unknowns outside the block)."""
+    on the unknowns outside the block), with either contact Hessian."""
+    monkeypatch.setattr(ImplicitDynamics, "CONTACT_HESSIAN", contacts)
     kw = dict(gel_extent=10.0) if scene == "embedded" else dict(gel_extent=(10.0, 10.0, 6.0),
                                                                   E_gel=300.0)
     atoms, dyn = grown(getattr(scenes, scene), 3, **kw)
