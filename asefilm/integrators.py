@@ -424,10 +424,13 @@ class ImplicitDynamics(_Scheme):
     each agent, times ``L^2/12`` for rotations: a Jacobi scaling, so that a
     cell in a hard-core contact and a free gel sphere both see a Hessian of
     order one) with, for the cells, the initial inverse Hessian of the
-    L-BFGS recursion replaced by the exact inverse of the Gauss-Newton
-    Hessian of their contacts (see :meth:`_contact_preconditioner`: the
-    collective stiffness of cells squeezed against each other, which a
-    diagonal misses) and, for the gel, a two-grid cycle over the moving
+    L-BFGS recursion replaced by the exact inverse of the Hessian of their
+    contacts, each contact's exact Hessian with its negative eigenvalues set
+    to zero (see :meth:`_contact_preconditioner`: the collective stiffness
+    of cells squeezed against each other, which a diagonal misses, and the
+    rotational stiffness of nearly parallel neighbours, whose closest points
+    run along the rods as they turn, which a Gauss-Newton block misses) and,
+    for the gel, a two-grid cycle over the moving
     spheres (``preconditioner="multigrid"``: the gel's elastic response), starting
     from the previous step's velocities times ``dt`` (``predictor=True``;
     from ``dq = 0`` when that does not lower ``Phi``).  Convergence: the residual
