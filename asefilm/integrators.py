@@ -822,6 +822,16 @@ class ImplicitDynamics(_Scheme):
     #: (:meth:`BiofilmCalculator.contact_hessians`), or ``"gauss-newton"``,
     #: ``k J J^T`` alone
     CONTACT_HESSIAN = "exact"
+    #: how the two-grid cycle of ``preconditioner="multigrid"`` combines its
+    #: smoother ``S`` (the contact block and 3x3 blocks) and its coarse
+    #: correction ``C = P (P^T A P)^-1 P^T``: ``"additive"``, ``w S + C``
+    #: (:attr:`ADDITIVE_WEIGHT`), one smoothing and one coarse solve per
+    #: application and no product with the operator, or ``"multiplicative"``,
+    #: the symmetric cycle (smooth, coarse correction of the residual, smooth
+    #: again: two smoothings and two operator products)
+    TWO_GRID = "additive"
+    #: the smoother's weight ``w`` in the additive two-grid preconditioner
+    ADDITIVE_WEIGHT = 0.7
     #: a division due within this fraction of ``timestep`` is at a step's start
     DIVISION_AT_START = 1e-6
 
@@ -1001,7 +1011,8 @@ class ImplicitDynamics(_Scheme):
             z[gsel] = lu.solve(buf)[lsel]
             return z
 
-        if op.omega is None:  # damping 0.9/lambda_max(S^-1 A), by power iteration
+        if op.omega is None and self.TWO_GRID != "additive":
+            # damping 0.9/lambda_max(S^-1 A), by power iteration
             v = np.random.default_rng(0).standard_normal(len(s))
             lam = 1.0
             for _ in range(12):
@@ -1010,6 +1021,17 @@ class ImplicitDynamics(_Scheme):
                 v = w / np.linalg.norm(w)
             op.omega = 0.9 / lam
         om = op.omega
+
+        if self.TWO_GRID == "additive":
+            w = self.ADDITIVE_WEIGHT
+
+            def precond(d):
+                r = s * d
+                z = w * smooth(r)
+                z[gd] += P @ coarse.solve(PT @ r[gd])
+                d[:] = s * z
+
+            return precond
 
         def precond(d):
             r = s * d

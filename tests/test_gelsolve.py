@@ -69,10 +69,12 @@ def scene_at(ncells, preconditioner, **kw):
     return atoms, dyn
 
 
-def test_two_grid_is_a_symmetric_positive_definite_operator():
+@pytest.mark.parametrize("combine", ["additive", "multiplicative"])
+def test_two_grid_is_a_symmetric_positive_definite_operator(combine, monkeypatch):
     """L-BFGS needs its initial inverse Hessian symmetric positive definite:
     the cycle (smoothing, coarse correction, smoothing) is, with the damping
-    from the power iteration."""
+    from the power iteration, and so is the additive ``w S + C``."""
+    monkeypatch.setattr(ImplicitDynamics, "TWO_GRID", combine)
     atoms, dyn = scene_at(3, "multigrid")
     dt = dyn.dt
     sysd = dyn._system(dt, *dyn._noise())
