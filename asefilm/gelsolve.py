@@ -20,13 +20,20 @@ interpolation from a regular grid of spacing ``H`` (:data:`COARSE_SPACING`
 gel spacings) carries the smooth, long-range part of the response, with the
 Galerkin coarse operator ``P^T (G + D/dt) P`` factorised exactly.
 
-The preconditioner of the solve (``ImplicitDynamics(preconditioner="multigrid")``) is one
-symmetric two-grid cycle: a damped block-Jacobi sweep (the cells and the gel
-spheres touching them as one block, inverted exactly; a 3x3 block per other
-sphere), the coarse correction, and the same sweep again.  It is a fixed
-symmetric positive definite operator (the damping ``omega`` keeps the sweep
-convergent: ``omega < 2/lambda_max(S^-1 A)``, estimated by power iteration),
-so it is a valid initial inverse Hessian for L-BFGS.
+The preconditioner of the solve (``ImplicitDynamics(preconditioner="multigrid")``)
+combines a block-Jacobi sweep ``S`` (the cells and the gel spheres touching
+them as one block, inverted exactly; a 3x3 block per other sphere) with the
+coarse correction ``C = P (P^T A P)^-1 P^T``.  By default
+(``ImplicitDynamics.TWO_GRID = "additive"``) it is ``w S + C``: one sweep and
+one coarse solve per application, no product with the operator, symmetric
+positive definite as a sum of such operators.  ``"multiplicative"`` is the
+symmetric two-grid cycle: a damped sweep, the coarse correction of the
+residual, and the same sweep again, also symmetric positive definite (the
+damping ``omega`` keeps the sweep convergent: ``omega <
+2/lambda_max(S^-1 A)``, estimated by power iteration), and twice as dear per
+application (measured in the README: the additive form 20 % faster in wall
+time for the same evaluations).  Either is a valid initial inverse Hessian
+for L-BFGS.
 """
 from __future__ import annotations
 

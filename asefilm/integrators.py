@@ -542,12 +542,13 @@ class ImplicitDynamics(_Scheme):
         converge within 80 iterations and are halved).
     preconditioner : {"multigrid", "contacts", "diagonal", False}
         ``"multigrid"`` (default; True means the same): the Jacobi scaling,
-        the cells' contact block (``"contacts"``) and, in gel scenes, one
-        symmetric two-grid cycle over every moving gel sphere
+        the cells' contact block (``"contacts"``) and, in gel scenes, a
+        two-grid preconditioner over every moving gel sphere
         (:mod:`asefilm.gelsolve`: the Gauss-Newton operator of the gel's
         bonds, cached per moving set, a trilinear coarse space of spacing
-        3 gel spacings, damped block-Jacobi smoothing with the contact
-        block as one block): the gel's long-range elastic response, which
+        3 gel spacings, block-Jacobi smoothing with the contact block as
+        one block, combined additively, :attr:`TWO_GRID`): the gel's
+        long-range elastic response, which
         the contact block leaves to the L-BFGS pairs.  ``"contacts"``: the
         Jacobi scaling and the contact block alone; ``"diagonal"``: the
         Jacobi scaling alone (by drag and contact stiffness); False: scaled
@@ -985,8 +986,9 @@ class ImplicitDynamics(_Scheme):
         return c[3]
 
     def _two_grid(self, sysd, s, dt, lu, gsel, lsel, Cb):
-        """One symmetric two-grid cycle over the solve's unknowns (see
-        :mod:`asefilm.gelsolve`), in the scaled variables: ``d -> s M s d``."""
+        """The two-grid preconditioner over the solve's unknowns (see
+        :mod:`asefilm.gelsolve`; :attr:`TWO_GRID`), in the scaled variables:
+        ``d -> s M s d``."""
         op = self._gel_operator(sysd)
         tpos = sysd["tpos"]
         gd = (3 * tpos[op.spheres, None] + np.arange(3)).ravel()
