@@ -409,7 +409,8 @@ class BiofilmCalculator(Calculator):
         with atom indices: contact ``c`` adds ``k_c J_c J_c^T`` to the Hessian
         of the energy with respect to the agents' ``(x, theta)`` (``x`` only
         for a sphere), its Gauss-Newton part.  The implicit solve builds its
-        preconditioner from it.
+        preconditioner from it with ``ImplicitDynamics.CONTACT_HESSIAN =
+        "gauss-newton"`` (default: :meth:`contact_hessians`).
         """
         from .kernels.hessian import cellcell_jacobians, cellgel_jacobians
         self.get_property("energy", atoms)  # neighbour lists of this state

@@ -430,7 +430,7 @@ class ImplicitDynamics(_Scheme):
     of cells squeezed against each other, which a diagonal misses, and the
     rotational stiffness of nearly parallel neighbours, whose closest points
     run along the rods as they turn, which a Gauss-Newton block misses) and,
-    for the gel, a two-grid cycle over the moving
+    for the gel, a two-grid preconditioner over the moving
     spheres (``preconditioner="multigrid"``: the gel's elastic response), starting
     from the previous step's velocities times ``dt`` (``predictor=True``;
     from ``dq = 0`` when that does not lower ``Phi``).  Convergence: the residual
@@ -678,7 +678,8 @@ class ImplicitDynamics(_Scheme):
     def todict(self):
         d = super().todict()
         d.update(type="implicit-dynamics", ftol=self.ftol, maxiter=self.maxiter,
-                 memory=self.memory,
+                 memory=self.memory, contact_hessian=self.CONTACT_HESSIAN,
+                 two_grid=self.TWO_GRID, additive_weight=self.ADDITIVE_WEIGHT,
                  explicit_below=self.explicit_below,
                  preconditioner=self.preconditioner, predictor=self.predictor)
         return d
@@ -831,7 +832,9 @@ class ImplicitDynamics(_Scheme):
     #: the symmetric cycle (smooth, coarse correction of the residual, smooth
     #: again: two smoothings and two operator products)
     TWO_GRID = "additive"
-    #: the smoother's weight ``w`` in the additive two-grid preconditioner
+    #: the smoother's weight ``w`` in the additive two-grid preconditioner (it
+    #: scales the whole sweep, the inverse of the contact block included;
+    #: measured: 0.7 against 0.5 and 1, README "The contacts' exact Hessian")
     ADDITIVE_WEIGHT = 0.7
     #: a division due within this fraction of ``timestep`` is at a step's start
     DIVISION_AT_START = 1e-6
@@ -949,8 +952,10 @@ class ImplicitDynamics(_Scheme):
         lu = spla.splu(H)
         if self.preconditioner == "multigrid" and gel is not None and "gel_bonds" in terms \
                 and len(gel.bonds) and self._gel_operator(sysd).ncoarse:
-            C = coo(crow, ccol, cval)  # the contacts alone, for the cycle's operator
-            return self._two_grid(sysd, s, dt, lu, gsel, lsel, C[lsel][:, lsel].tocsr())
+            Cb = None
+            if self.TWO_GRID != "additive":  # the contacts alone, for the cycle's operator
+                Cb = coo(crow, ccol, cval)[lsel][:, lsel].tocsr()
+            return self._two_grid(sysd, s, dt, lu, gsel, lsel, Cb)
         sl = s[gsel]
         buf = np.zeros(nl)
 
@@ -989,6 +994,9 @@ class ImplicitDynamics(_Scheme):
         """The two-grid preconditioner over the solve's unknowns (see
         :mod:`asefilm.gelsolve`; :attr:`TWO_GRID`), in the scaled variables:
         ``d -> s M s d``."""
+        if self.TWO_GRID not in ("additive", "multiplicative"):
+            raise ValueError(f"ImplicitDynamics.TWO_GRID must be 'additive' or "
+                             f"'multiplicative', got {self.TWO_GRID!r}")
         op = self._gel_operator(sysd)
         tpos = sysd["tpos"]
         gd = (3 * tpos[op.spheres, None] + np.arange(3)).ravel()

@@ -9,8 +9,10 @@ Grows a G-I biofilm in a stiff gel with :class:`asefilm.integrators.ImplicitDyna
   (``--lanczos``) preconditioned conjugate-gradient iterations on ``H x = b``
   (random ``b``), ``H`` applied by central differences of the gradient (two
   evaluations each); the condition number ``lambda_max/lambda_min`` sets the
-  iterations of the solve, and ``lambda_max >> 1`` a quasi-Newton step that
-  overshoots (a line search of several evaluations);
+  iterations of the solve, ``lambda_max >> 1`` a quasi-Newton step that
+  overshoots (a line search of several evaluations), and ``lambda_min < 0``
+  a step's objective that is not convex (``M`` is positive definite; the
+  condition number is then printed as inf);
 * the cost of growing on from it by ``--more`` cells with each block
   (evaluations and wall time, one after the other on the same core).
 
@@ -80,7 +82,10 @@ def ritz_extremes(dyn, dt, nlan, block):
         al, be = [], []
         for _ in range(nlan):
             Ap = Hv(p)
-            a = rz / (p @ Ap)
+            pAp = p @ Ap
+            if abs(pAp) < 1e-300 or rz == 0.0:  # breakdown: the Krylov space is exhausted
+                break
+            a = rz / pAp
             r -= a * Ap
             z = prec(r)
             rz1 = r @ z
@@ -88,10 +93,13 @@ def ritz_extremes(dyn, dt, nlan, block):
             be.append(rz1 / rz)
             rz = rz1
             p = z + be[-1] * p
-        T = np.zeros((nlan, nlan))
-        for k in range(nlan):
+        nk = len(al)
+        if not nk:
+            return math.nan, math.nan
+        T = np.zeros((nk, nk))
+        for k in range(nk):
             T[k, k] = 1.0 / al[k] + (be[k - 1] / al[k - 1] if k else 0.0)
-            if k + 1 < nlan:
+            if k + 1 < nk:
                 T[k, k + 1] = T[k + 1, k] = math.sqrt(max(be[k], 0.0)) / al[k]
         w = np.linalg.eigvalsh(T)
         return float(w[0]), float(w[-1])
@@ -135,6 +143,7 @@ def main(argv=None):
     dyn._gelop = None  # holds factorisations, which do not pickle
     state = pickle.dumps(dyn)
     runs = []
+    previous = ImplicitDynamics.CONTACT_HESSIAN
     print(f"\n{'contact block':>13s} {'cells':>9s} {'evaluations':>12s} {'steps':>7s} "
           f"{'wall s':>8s} {'ms/eval':>8s}")
     for block in BLOCKS:
@@ -158,13 +167,14 @@ def main(argv=None):
                          evaluations=ev, steps=d.nsteps - s0, wall_s=wall, status=status))
         print(f"{block:>13s} {c0:4d}->{d.n_cells:<4d} {ev:12d} {d.nsteps - s0:7d} "
               f"{wall:8.1f} {1e3 * wall / max(ev, 1):8.2f}  {status}")
-    ImplicitDynamics.CONTACT_HESSIAN = "exact"
+    ImplicitDynamics.CONTACT_HESSIAN = previous
     out = RESULTS / ("solver-smoke.json" if a.smoke else "solver.json")
     RESULTS.mkdir(exist_ok=True)
     out.write_text(json.dumps(dict(
         command=" ".join([os.path.basename(sys.executable)] + sys.argv),
         gel_extent_um=a.gel_extent, E_gel_Pa=a.E_gel, seed=a.seed, cells=a.cells,
         threads=os.environ.get("NUMBA_NUM_THREADS", "all"), grow_s=grow_s,
+        two_grid=ImplicitDynamics.TWO_GRID, additive_weight=ImplicitDynamics.ADDITIVE_WEIGHT,
         spectrum=spectrum, runs=runs), indent=1))
     print(f"\nwritten {out}")
 

@@ -1,5 +1,5 @@
-"""The implicit solve's contact preconditioner: Gauss-Newton data of the
-contacts, its assembly and its inverse."""
+"""The implicit solve's contact preconditioner: the contacts' Gauss-Newton
+data and exact Hessians, the block's assembly and its inverse."""
 import math
 
 import numpy as np
@@ -208,9 +208,10 @@ def test_contact_hessians_of_rods_apart_are_empty():
 def dense_preconditioner(dyn, sysd, s, dt):
     """The matrix the preconditioner inverts, assembled term by term in the
     solve's unknowns, densely: on the cells and the gel spheres touching
-    them ``Z/dt + sum k J J^T`` over contacts, gel bonds and angles with a
-    member among them (+ the substrate blocks); ``s^2`` on every other
-    unknown."""
+    them ``Z/dt`` + each contact's block (its exact Hessian's positive part,
+    or ``k J J^T`` with ``CONTACT_HESSIAN = "gauss-newton"``) + ``k J J^T``
+    over gel bonds and angles with a member among them (+ the substrate
+    blocks); ``s^2`` on every other unknown."""
     assert dyn.GEL_LAYERS == 0  # the block below: cells and the spheres they touch
     atoms = dyn.atoms
     Pm = np.diag(s**2)
@@ -397,3 +398,49 @@ def test_implicit_gel_drag_is_c_and_its_explicit_steps_keep_the_explicit_factor(
     # the explicit step runs at the explicit factor (else the gel limits it to ~1e-4 s)
     assert seen == [explicit] and dyn.gel_speedup == 1e3
     assert dyn.last_dt > 1e-2
+
+
+@pytest.mark.parametrize("gap", [1e-4, 1e-6])
+def test_contact_hessian_keeps_the_normal_stiffness_where_the_axes_nearly_cross(gap):
+    """Two rods crossing at their centres with the centre segments ``gap``
+    apart (far inside the hard core): central differences of a step larger
+    than the distance would straddle the cone point of the distance; the
+    kernel shrinks its step and keeps the normal stiffness ``k |J|^2``
+    (along the normal the point distance has no curvature, and the lever
+    arms are zero, so that is the whole of it)."""
+    u1 = unit([1.0, 0.2, 0.1])
+    u2 = unit([0.3, 1.0, -0.2])
+    nrm = unit(np.cross(u1, u2))
+    x1 = np.array([0.1, 0.2, 0.3])
+    atoms = make_cells([x1, x1 + gap * nrm], [u1, u2], [2.0, 2.4], P)
+    atoms.calc = BiofilmCalculator(P)
+    i, j, H = atoms.calc.contact_hessians(atoms)["cell_cell"]
+    i, j, k, Ji, Jj = atoms.calc.contact_jacobians(atoms)["cell_cell"]
+    J = np.concatenate([Ji[0], Jj[0]])
+    assert np.all(np.isfinite(H[0]))
+    normal = J @ H[0] @ J / (J @ J)
+    # differences of step 1e-3 gap: relative error ~1e-6 from the Hertz law's
+    # curvature, round-off 1e-16 F / (1e-3 gap) below 1e-4 of k
+    assert normal == pytest.approx(k[0] * (J @ J), rel=1e-3)
+
+
+def test_calculator_contact_hessians_are_the_kernels_pair_by_pair():
+    """``BiofilmCalculator.contact_hessians`` in a grown G-I scene: the same
+    contacts as ``contact_jacobians`` (atom indices through the cross list's
+    subset), and each rod-sphere block the kernel's for that pair alone with
+    the parameters of eq. (3)-(4)."""
+    atoms, dyn = grown(scenes.embedded, 3, gel_extent=10.0)
+    calc = atoms.calc
+    hess = calc.contact_hessians(atoms)
+    jac = calc.contact_jacobians(atoms)
+    for term in ("cell_cell", "cell_gel"):
+        assert len(hess[term][0]) > 0
+        assert sorted(zip(hess[term][0], hess[term][1])) == \
+            sorted(zip(jac[term][0], jac[term][1]))
+    x, u = atoms.positions, atoms.arrays["director"]
+    h, r = 0.5 * atoms.arrays["length"], atoms.arrays["radius"]
+    for a, g, H in zip(*hess["cell_gel"]):
+        i, j, Hp = cellgel_hessians(x[[a]], u[[a]], h[[a]], r[[a]], x[[g]], r[[g]],
+                                    P.E0, P.Ec, P.Rc, P.gamma_cg, np.array([0, 1]),
+                                    np.array([0]), 1e-6)
+        np.testing.assert_array_equal(Hp[0], H)

@@ -1,13 +1,14 @@
-"""Gauss-Newton pieces of the contact Hessian, for the implicit solve.
+"""Pieces of the contact Hessian, for the implicit solve's preconditioner.
 
 A contact of overlap ``delta(q)`` with energy ``U(delta)`` has the Hessian
-``U''(delta) grad(delta) grad(delta)^T + U'(delta) Hess(delta)``.  The first
-(Gauss-Newton) part is positive semi-definite when ``U'' >= 0`` and is what
-these kernels return, contact by contact: the stiffness ``k = U''`` (clamped
-at zero where the adhesion of a cell-gel contact makes it negative) and the
-gradient of the overlap with respect to the agents' translations and
-rotation vectors, at fixed closest points (the closest points are stationary,
-so that is the exact gradient)::
+``U''(delta) grad(delta) grad(delta)^T + U'(delta) Hess(delta)``.
+
+:func:`cellcell_jacobians` and :func:`cellgel_jacobians` return the first
+(Gauss-Newton) part, positive semi-definite when ``U'' >= 0``, contact by
+contact: the stiffness ``k = U''`` (clamped at zero where the adhesion of a
+cell-gel contact makes it negative) and the gradient of the overlap with
+respect to the agents' translations and rotation vectors, at fixed closest
+points (the closest points are stationary, so that is the exact gradient)::
 
     rod i, rod j:   d delta = -e . (dx_i + dtheta_i x a_i) + e . (dx_j + dtheta_j x a_j)
     rod i, sphere:  d delta = -e . (dx_i + dtheta_i x a_i) + e . dy
@@ -15,6 +16,10 @@ so that is the exact gradient)::
 with ``e`` the unit normal from the partner's closest point to the rod's
 and ``a`` the lever arm from a centre to its closest point; so
 ``J_rod = -(e, a x e)``, ``J_partner = (e, a_j x e)``.
+
+:func:`cellcell_hessians` and :func:`cellgel_hessians` return the whole
+Hessian of each contact (both parts), its negative eigenvalues set to zero:
+what the implicit solve uses by default (below).
 """
 import math
 
@@ -145,14 +150,21 @@ def cellgel_jacobians(x, u, h, r, xs, rs, E0, Ec, Rc, gamma, offsets, nbr):
 # overlap with respect to the rotations is of order ``h^2/(d theta^2)`` and
 # the rotational curvature of the pair 10-100x its drag over the step
 # (measured on a 36 um G-I box at 100 kPa, 15 cells: a preconditioned
-# Hessian with eigenvalues up to 160 at dt = 0.03 s, on the rotations of a
-# pair 1.4 deg apart).  These kernels return, contact by contact, the
+# Hessian with eigenvalues up to 160-460 at dt = 0.03 s, the largest on the
+# rotations of a pair 1.4 deg apart; benchmarks/bench_solver.py).  These kernels return, contact by contact, the
 # Hessian of the contact's energy with respect to the members' ``(x,
 # theta)`` (``x`` only for a sphere), by central differences of its exact
 # gradient (the closest points re-solved at each displaced state, so the
 # motion of the contact point is in it), symmetrised and projected on the
 # positive semi-definite cone (negative eigenvalues set to zero), so that
-# their sum with the friction is positive definite.
+# their sum with the friction is positive definite.  Where the contact
+# distance is below 1e3 steps (centre lines nearly crossing, far inside the
+# hard core) the step shrinks to 1e-3 of it, so that the differences do not
+# straddle the cone point of the distance (tested at 1e-4 and 1e-6 um).
+# Below about 1e-7 um the round-off of the normal, 1e-16 / dist, spoils
+# the differences (measured: the normal stiffness 8x too large at 1e-8 um);
+# centre lines that close (an overlap of 2R - 1e-7 um) do not occur in a
+# growth run.
 
 @njit(**JIT)
 def _rotated(u0, u1, u2, axis, ang):
@@ -167,29 +179,63 @@ def _rotated(u0, u1, u2, axis, ang):
 
 
 @njit(**JIT)
-def _cc_gradient(xi, ui, hi, ri, xj, uj, hj, rj, A, B, delta_c, sqrt_dc, eps, g):
+def _displace(S, S0, col, d):
+    """``S = S0`` with unknown ``col`` displaced by ``d``: the rows of ``S``
+    alternate a centre (even rows, shifted along axis ``col % 3``) and a
+    director (odd rows, rotated about that axis)."""
+    S[:, :] = S0
+    row = col // 3
+    ax = col % 3
+    if row % 2 == 0:
+        S[row, ax] += d
+    else:
+        S[row, 0], S[row, 1], S[row, 2] = _rotated(S0[row, 0], S0[row, 1], S0[row, 2], ax, d)
+
+
+#: the distance the rod-sphere gradient reports out of contact
+R_NONE = math.inf
+
+
+@njit(**JIT)
+def _safe_step(step, dist):
+    """The difference step at contact distance ``dist``: ``step``, or 1e-3
+    ``dist`` where that is smaller (floored at 1e-12)."""
+    return max(min(step, 1e-3 * dist), 1e-12)
+
+
+@njit(**JIT)
+def _nonzero(g):
+    for a in range(g.shape[0]):
+        if g[a] != 0.0:
+            return True
+    return False
+
+
+@njit(**JIT)
+def _cc_gradient(S, hi, ri, hj, rj, A, B, delta_c, sqrt_dc, eps, g):
     """Gradient (12,) of one rod-rod contact's energy with respect to
-    ``(x_i, theta_i, x_j, theta_j)`` (the same expressions as
-    :func:`.cellcell.cellcell_forces`); zero out of contact."""
-    for a in range(12):
-        g[a] = 0.0
-    s, t = segment_closest_regularised(xi[0], xi[1], xi[2], ui[0], ui[1], ui[2], hi,
-                                       xj[0], xj[1], xj[2], uj[0], uj[1], uj[2], hj, eps)
-    ax, ay, az = s * ui[0], s * ui[1], s * ui[2]
-    bx, by, bz = t * uj[0], t * uj[1], t * uj[2]
-    dx = xi[0] + ax - xj[0] - bx
-    dy = xi[1] + ay - xj[1] - by
-    dz = xi[2] + az - xj[2] - bz
+    ``(x_i, theta_i, x_j, theta_j)`` at the state ``S = (x_i, u_i, x_j, u_j)``
+    (the same expressions as :func:`.cellcell.cellcell_forces`); zero out
+    of contact.  Returns the contact distance."""
+    g[:] = 0.0
+    s, t = segment_closest_regularised(S[0, 0], S[0, 1], S[0, 2], S[1, 0], S[1, 1], S[1, 2], hi,
+                                       S[2, 0], S[2, 1], S[2, 2], S[3, 0], S[3, 1], S[3, 2], hj,
+                                       eps)
+    ax, ay, az = s * S[1, 0], s * S[1, 1], s * S[1, 2]
+    bx, by, bz = t * S[3, 0], t * S[3, 1], t * S[3, 2]
+    dx = S[0, 0] + ax - S[2, 0] - bx
+    dy = S[0, 1] + ay - S[2, 1] - by
+    dz = S[0, 2] + az - S[2, 2] - bz
     d2 = dx * dx + dy * dy + dz * dz
     dist = math.sqrt(d2 + eps * (s * s + t * t))
     delta = ri + rj - dist
     if delta <= 0.0:
-        return
+        return dist
     _, f, _ = _hertz_efk(delta, A, B, delta_c, sqrt_dc)
     if d2 > 1e-24:
         ex, ey, ez = dx / dist, dy / dist, dz / dist
     else:
-        ex, ey, ez = fallback_normal(ui[0], ui[1], ui[2], uj[0], uj[1], uj[2])
+        ex, ey, ez = fallback_normal(S[1, 0], S[1, 1], S[1, 2], S[3, 0], S[3, 1], S[3, 2])
     fx, fy, fz = f * ex, f * ey, f * ez
     g[0], g[1], g[2] = -fx, -fy, -fz
     g[3] = -(ay * fz - az * fy)
@@ -199,6 +245,7 @@ def _cc_gradient(xi, ui, hi, ri, xj, uj, hj, rj, A, B, delta_c, sqrt_dc, eps, g)
     g[9] = by * fz - bz * fy
     g[10] = bz * fx - bx * fz
     g[11] = bx * fy - by * fx
+    return dist
 
 
 @njit(**JIT)
@@ -230,43 +277,23 @@ def cellcell_hessians(x, u, h, r, A, B, delta_c, eps, offsets, nbr, step):
     sqrt_dc = math.sqrt(delta_c)
     gp = np.empty(12)
     gm = np.empty(12)
-    xi = np.empty(3)
-    ui = np.empty(3)
-    xj = np.empty(3)
-    uj = np.empty(3)
+    S0 = np.empty((4, 3))
+    S = np.empty((4, 3))
     c = 0
     for i in range(x.shape[0]):
         for q in range(offsets[i], offsets[i + 1]):
             j = nbr[q]
-            for a in range(3):
-                xi[a], ui[a], xj[a], uj[a] = x[i, a], u[i, a], x[j, a], u[j, a]
-            _cc_gradient(xi, ui, h[i], r[i], xj, uj, h[j], r[j], A, B, delta_c, sqrt_dc,
-                         eps, gp)
-            touching = False
-            for a in range(12):
-                if gp[a] != 0.0:
-                    touching = True
-            if not touching:
+            S0[0], S0[1], S0[2], S0[3] = x[i], u[i], x[j], u[j]
+            dist = _cc_gradient(S0, h[i], r[i], h[j], r[j], A, B, delta_c, sqrt_dc, eps, gp)
+            if not _nonzero(gp):
                 continue
+            hstep = _safe_step(step, dist)
             for col in range(12):
-                for sgn in (1.0, -1.0):
-                    g = gp if sgn > 0 else gm
-                    for a in range(3):
-                        xi[a], ui[a], xj[a], uj[a] = x[i, a], u[i, a], x[j, a], u[j, a]
-                    blk = col // 3
-                    ax = col % 3
-                    if blk == 0:
-                        xi[ax] += sgn * step
-                    elif blk == 1:
-                        ui[0], ui[1], ui[2] = _rotated(u[i, 0], u[i, 1], u[i, 2], ax, sgn * step)
-                    elif blk == 2:
-                        xj[ax] += sgn * step
-                    else:
-                        uj[0], uj[1], uj[2] = _rotated(u[j, 0], u[j, 1], u[j, 2], ax, sgn * step)
-                    _cc_gradient(xi, ui, h[i], r[i], xj, uj, h[j], r[j], A, B, delta_c,
-                                 sqrt_dc, eps, g)
-                for a in range(12):
-                    H[c, a, col] = (gp[a] - gm[a]) / (2.0 * step)
+                _displace(S, S0, col, hstep)
+                _cc_gradient(S, h[i], r[i], h[j], r[j], A, B, delta_c, sqrt_dc, eps, gp)
+                _displace(S, S0, col, -hstep)
+                _cc_gradient(S, h[i], r[i], h[j], r[j], A, B, delta_c, sqrt_dc, eps, gm)
+                H[c, :, col] = (gp - gm) / (2.0 * hstep)
             _psd_sym(H[c])
             ii[c] = i
             jj[c] = j
@@ -275,23 +302,26 @@ def cellcell_hessians(x, u, h, r, A, B, delta_c, eps, offsets, nbr, step):
 
 
 @njit(**JIT)
-def _cg_gradient(xi, ui, hi, ri, y, rs, E0, Ec, Rc, gamma, g):
+def _cg_gradient(S, hi, ri, rs, E0, Ec, Rc, gamma, g):
     """Gradient (9,) of one rod-sphere contact's energy with respect to
-    ``(x_i, theta_i, y)`` (:func:`.cellgel.cellgel_pair`); zero out of contact."""
-    for a in range(9):
-        g[a] = 0.0
-    t, e, f, ex, ey, ez, s, delta = cellgel_pair(xi[0], xi[1], xi[2], ui[0], ui[1], ui[2],
-                                                 hi, ri, y[0], y[1], y[2], rs, E0, Ec, Rc,
-                                                 gamma)
+    ``(x_i, theta_i, y)`` at the state ``S = (x_i, u_i, y)``
+    (:func:`.cellgel.cellgel_pair`); zero out of contact.  Returns the
+    distance from the sphere's centre to the axis segment (inf out of
+    contact)."""
+    g[:] = 0.0
+    t, e, f, ex, ey, ez, s, delta = cellgel_pair(S[0, 0], S[0, 1], S[0, 2], S[1, 0], S[1, 1],
+                                                 S[1, 2], hi, ri, S[2, 0], S[2, 1], S[2, 2], rs,
+                                                 E0, Ec, Rc, gamma)
     if not t:
-        return
-    ax, ay, az = s * ui[0], s * ui[1], s * ui[2]
+        return R_NONE
+    ax, ay, az = s * S[1, 0], s * S[1, 1], s * S[1, 2]
     fx, fy, fz = f * ex, f * ey, f * ez
     g[0], g[1], g[2] = -fx, -fy, -fz
     g[3] = -(ay * fz - az * fy)
     g[4] = -(az * fx - ax * fz)
     g[5] = -(ax * fy - ay * fx)
     g[6], g[7], g[8] = fx, fy, fz
+    return ri + rs - delta
 
 
 @njit(**JIT)
@@ -306,38 +336,23 @@ def cellgel_hessians(x, u, h, r, xs, rs, E0, Ec, Rc, gamma, offsets, nbr, step):
     H = np.zeros((m, 9, 9))
     gp = np.empty(9)
     gm = np.empty(9)
-    xi = np.empty(3)
-    ui = np.empty(3)
-    y = np.empty(3)
+    S0 = np.empty((3, 3))
+    S = np.empty((3, 3))
     c = 0
     for i in range(x.shape[0]):
         for q in range(offsets[i], offsets[i + 1]):
             j = nbr[q]
-            for a in range(3):
-                xi[a], ui[a], y[a] = x[i, a], u[i, a], xs[j, a]
-            _cg_gradient(xi, ui, h[i], r[i], y, rs[j], E0, Ec, Rc, gamma, gp)
-            touching = False
-            for a in range(9):
-                if gp[a] != 0.0:
-                    touching = True
-            if not touching:
+            S0[0], S0[1], S0[2] = x[i], u[i], xs[j]
+            dist = _cg_gradient(S0, h[i], r[i], rs[j], E0, Ec, Rc, gamma, gp)
+            if not _nonzero(gp):
                 continue
+            hstep = _safe_step(step, dist)
             for col in range(9):
-                for sgn in (1.0, -1.0):
-                    g = gp if sgn > 0 else gm
-                    for a in range(3):
-                        xi[a], ui[a], y[a] = x[i, a], u[i, a], xs[j, a]
-                    blk = col // 3
-                    ax = col % 3
-                    if blk == 0:
-                        xi[ax] += sgn * step
-                    elif blk == 1:
-                        ui[0], ui[1], ui[2] = _rotated(u[i, 0], u[i, 1], u[i, 2], ax, sgn * step)
-                    else:
-                        y[ax] += sgn * step
-                    _cg_gradient(xi, ui, h[i], r[i], y, rs[j], E0, Ec, Rc, gamma, g)
-                for a in range(9):
-                    H[c, a, col] = (gp[a] - gm[a]) / (2.0 * step)
+                _displace(S, S0, col, hstep)
+                _cg_gradient(S, h[i], r[i], rs[j], E0, Ec, Rc, gamma, gp)
+                _displace(S, S0, col, -hstep)
+                _cg_gradient(S, h[i], r[i], rs[j], E0, Ec, Rc, gamma, gm)
+                H[c, :, col] = (gp - gm) / (2.0 * hstep)
             _psd_sym(H[c])
             ii[c] = i
             jj[c] = j
