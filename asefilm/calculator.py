@@ -413,31 +413,7 @@ class BiofilmCalculator(Calculator):
         "gauss-newton"`` (default: :meth:`contact_hessians`).
         """
         from .kernels.hessian import cellcell_jacobians, cellgel_jacobians
-        self.get_property("energy", atoms)  # neighbour lists of this state
-        p = self.params
-        species = atoms.arrays["species"]
-        cells = np.flatnonzero(species == CELL)
-        gels = np.flatnonzero(species == GEL)
-        x = np.ascontiguousarray(atoms.positions[cells])
-        u = np.ascontiguousarray(atoms.arrays["director"][cells])
-        h = 0.5 * atoms.arrays["length"][cells]
-        r = np.ascontiguousarray(atoms.arrays["radius"][cells])
-        out = {}
-        sqR = np.sqrt(p.R)
-        if "cell_cell" in self.terms and len(cells) and self._nl is not None:
-            i, j, k, Ji, Jj = cellcell_jacobians(x, u, h, r, p.E0 * sqR, p.Ec * sqR, p.shell,
-                                                 p.closest_point_eps, self._nl["offsets"],
-                                                 self._nl["nbr"])
-            out["cell_cell"] = (cells[i], cells[j], k, Ji, Jj)
-        if "cell_gel" in self.terms and len(cells) and len(gels) and self._xl is not None:
-            if self._xl.get("subset") is not None:  # the list holds the contactable spheres
-                gels = gels[self._xl["subset"]]
-            xs = np.ascontiguousarray(atoms.positions[gels])
-            rs = np.ascontiguousarray(atoms.arrays["radius"][gels])
-            i, j, k, Jr, e = cellgel_jacobians(x, u, h, r, xs, rs, p.E0, p.Ec, p.Rc, p.gamma_cg,
-                                               self._xl["offsets"], self._xl["nbr"])
-            out["cell_gel"] = (cells[i], gels[j], k, Jr, e)
-        return out
+        return self._per_contact(atoms, cellcell_jacobians, cellgel_jacobians)
 
     def contact_hessians(self, atoms, step=1e-6):
         """Exact contact Hessians at the state of ``atoms``, contact by contact.
@@ -452,6 +428,14 @@ class BiofilmCalculator(Calculator):
         The implicit solve builds its preconditioner from it.
         """
         from .kernels.hessian import cellcell_hessians, cellgel_hessians
+        return self._per_contact(atoms, cellcell_hessians, cellgel_hessians, step)
+
+    def _per_contact(self, atoms, cc, cg, *extra):
+        """Run the per-contact kernels ``cc`` (rod pairs, over the half list)
+        and ``cg`` (rod-sphere pairs, over the cross list) of
+        :mod:`asefilm.kernels.hessian` at the state of ``atoms``, with the
+        contact parameters of eq. (1) and (3)-(4) and ``extra`` after them;
+        their ``(i, j, ...)`` come back with atom indices."""
         self.get_property("energy", atoms)  # neighbour lists of this state
         p = self.params
         species = atoms.arrays["species"]
@@ -464,18 +448,17 @@ class BiofilmCalculator(Calculator):
         out = {}
         sqR = np.sqrt(p.R)
         if "cell_cell" in self.terms and len(cells) and self._nl is not None:
-            i, j, H = cellcell_hessians(x, u, h, r, p.E0 * sqR, p.Ec * sqR, p.shell,
-                                        p.closest_point_eps, self._nl["offsets"],
-                                        self._nl["nbr"], step)
-            out["cell_cell"] = (cells[i], cells[j], H)
+            i, j, *rest = cc(x, u, h, r, p.E0 * sqR, p.Ec * sqR, p.shell, p.closest_point_eps,
+                             self._nl["offsets"], self._nl["nbr"], *extra)
+            out["cell_cell"] = (cells[i], cells[j], *rest)
         if "cell_gel" in self.terms and len(cells) and len(gels) and self._xl is not None:
-            if self._xl.get("subset") is not None:
+            if self._xl.get("subset") is not None:  # the list holds the contactable spheres
                 gels = gels[self._xl["subset"]]
             xs = np.ascontiguousarray(atoms.positions[gels])
             rs = np.ascontiguousarray(atoms.arrays["radius"][gels])
-            i, j, H = cellgel_hessians(x, u, h, r, xs, rs, p.E0, p.Ec, p.Rc, p.gamma_cg,
-                                       self._xl["offsets"], self._xl["nbr"], step)
-            out["cell_gel"] = (cells[i], gels[j], H)
+            i, j, *rest = cg(x, u, h, r, xs, rs, p.E0, p.Ec, p.Rc, p.gamma_cg,
+                             self._xl["offsets"], self._xl["nbr"], *extra)
+            out["cell_gel"] = (cells[i], gels[j], *rest)
         return out
 
     def network_parts(self, anchored):
