@@ -30,10 +30,10 @@ positive definite as a sum of such operators.  ``"multiplicative"`` is the
 symmetric two-grid cycle: a damped sweep, the coarse correction of the
 residual, and the same sweep again, also symmetric positive definite (the
 damping ``omega`` keeps the sweep convergent: ``omega <
-2/lambda_max(S^-1 A)``, estimated by power iteration), and twice as dear per
-application (measured in the README: the additive form 20 % faster in wall
-time for the same evaluations).  Either is a valid initial inverse Hessian
-for L-BFGS.
+2/lambda_max(S^-1 A)``, estimated by power iteration), and dearer per
+application (two sweeps and two operator products; the additive form took
+20 % less wall time for about the same evaluations, README).  Either is a
+valid initial inverse Hessian for L-BFGS.
 """
 from __future__ import annotations
 

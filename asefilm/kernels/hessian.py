@@ -148,10 +148,11 @@ def cellgel_jacobians(x, u, h, r, xs, rs, E0, Ec, Rc, gamma, offsets, nbr):
 # parallel rods the closest points run along the rods as the relative angle
 # changes (their place goes like 1/theta^2), so that the curvature of the
 # overlap with respect to the rotations is of order ``h^2/(d theta^2)`` and
-# the rotational curvature of the pair 10-100x its drag over the step
+# the rotational curvature of the pair up to 150x its drag over the step
 # (measured on a 36 um G-I box at 100 kPa, 15 cells: a preconditioned
 # Hessian with eigenvalues up to 160-460 at dt = 0.03 s, the largest on the
-# rotations of a pair 1.4 deg apart; benchmarks/bench_solver.py).  These kernels return, contact by contact, the
+# rotations of a pair 1.4 deg apart; benchmarks/bench_solver.py).  These
+# kernels return, contact by contact, the
 # Hessian of the contact's energy with respect to the members' ``(x,
 # theta)`` (``x`` only for a sphere), by central differences of its exact
 # gradient (the closest points re-solved at each displaced state, so the
@@ -162,7 +163,8 @@ def cellgel_jacobians(x, u, h, r, xs, rs, E0, Ec, Rc, gamma, offsets, nbr):
 # hard core) the step shrinks to 1e-3 of it, so that the differences do not
 # straddle the cone point of the distance (tested at 1e-4 and 1e-6 um).
 # Below about 1e-7 um the round-off of the normal, 1e-16 / dist, spoils
-# the differences (measured: the normal stiffness 8x too large at 1e-8 um);
+# the differences (measured: the normal stiffness 2x too large at 1e-8 um,
+# 340x at 1e-9 um);
 # centre lines that close (an overlap of 2R - 1e-7 um) do not occur in a
 # growth run.
 
