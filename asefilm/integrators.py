@@ -35,7 +35,7 @@ import numpy as np
 
 from .agents import CELL, GEL
 from .dynamics import OverdampedDynamics, SimulationUnstable
-from .gelsolve import blocks_coo, gel_gn_terms, outer_coo
+from .gelsolve import blocks_coo, gel_gn_terms
 from .kernels.integrate import advance, step_displacements
 from .kernels.integrate import dot as _dot
 from .kernels.integrate import first_loop as _first_loop
@@ -874,15 +874,19 @@ class ImplicitDynamics(_Scheme):
             return None
         # any calculator may drive the dynamics; only the BiofilmCalculator
         # knows its contacts (others: the friction block alone)
-        hess = None
+        # per contact (i, j, H): the exact Hessian's positive part, or k J J^T
         if self.CONTACT_HESSIAN == "exact" and hasattr(calc, "contact_hessians"):
-            hess = jac = calc.contact_hessians(atoms)
+            hess = calc.contact_hessians(atoms)
         else:
             jac = calc.contact_jacobians(atoms) if hasattr(calc, "contact_jacobians") else {}
+            hess = {}
+            for term, (i, j, k, Ja, Jb) in jac.items():
+                J = np.concatenate([Ja, Jb], axis=1)
+                hess[term] = (i, j, k[:, None, None] * J[:, :, None] * J[:, None, :])
         gel = getattr(calc, "gel", None)
         near = np.zeros(len(atoms), bool)
-        if "cell_gel" in jac:
-            near[jac["cell_gel"][1]] = True
+        if "cell_gel" in hess:
+            near[hess["cell_gel"][1]] = True
             if gel is not None and len(gel.bonds):
                 bd = self._moving_network(gel).bonds
                 for _ in range(self.GEL_LAYERS):
@@ -916,22 +920,12 @@ class ImplicitDynamics(_Scheme):
         vals.append(np.ones(len(missing)))
         # the contacts (cells with cells, gel and substrate) apart
         crow, ccol, cval = [], [], []
-        if hess is not None:
-            if "cell_cell" in hess:
-                i, j, Hc = hess["cell_cell"]
-                blocks_coo([(loc[i], 6), (loc[j], 6)], Hc, crow, ccol, cval)
-            if "cell_gel" in hess:
-                i, j, Hc = hess["cell_gel"]
-                blocks_coo([(loc[i], 6), (np.where(near[j], loc[j], -1), 3)], Hc, crow, ccol,
-                           cval)
-        else:
-            if "cell_cell" in jac:
-                i, j, k, Ji, Jj = jac["cell_cell"]
-                outer_coo([(loc[i], Ji), (loc[j], Jj)], k, crow, ccol, cval)
-            if "cell_gel" in jac:
-                i, j, k, Jr, e = jac["cell_gel"]
-                outer_coo([(loc[i], Jr), (np.where(near[j], loc[j], -1), e)], k, crow, ccol,
-                          cval)
+        if "cell_cell" in hess:
+            i, j, Hc = hess["cell_cell"]
+            blocks_coo([(loc[i], 6), (loc[j], 6)], Hc, crow, ccol, cval)
+        if "cell_gel" in hess:
+            i, j, Hc = hess["cell_gel"]
+            blocks_coo([(loc[i], 6), (np.where(near[j], loc[j], -1), 3)], Hc, crow, ccol, cval)
         terms = getattr(calc, "terms", ())
         if len(gels) and gel is not None:
             gel_gn_terms(self._moving_network(gel), atoms.positions, loc, near, rows, cols, vals,
