@@ -213,3 +213,22 @@ class GelOperator:
             out = self._coarse[dt] = (spla.splu((self._PGP + sg * self._PP).tocsc()),
                                       np.linalg.inv(self.blocks + sg * np.eye(3)))
         return out
+
+    def coarse_with(self, dt, spheres, K):
+        """The factorised coarse operator ``P^T (G + drag/dt + K_c) P`` for a
+        step ``dt``, ``K_c`` the 3x3 blocks ``K`` (M, 3, 3) added on the atoms
+        ``spheres`` (M,) (those not moving are left out): the stiffness of
+        the contacts that hold them.  Not cached (the contacts change with
+        every solve)."""
+        import scipy.sparse as sp
+        import scipy.sparse.linalg as spla
+        spheres = np.asarray(spheres, np.int64)
+        loc = np.full(max(int(spheres.max(initial=-1)), int(self.spheres.max(initial=-1))) + 1,
+                      -1)
+        loc[self.spheres] = 3 * np.arange(self.ng)
+        rows, cols, vals = [], [], []
+        blocks_coo([(loc[spheres], 3)], np.asarray(K, float), rows, cols, vals)
+        n = 3 * self.ng
+        Kc = sp.csr_matrix((vals[0], (rows[0], cols[0])), shape=(n, n))
+        A = self._PGP + (self.drag / dt) * self._PP + (self.PT @ Kc @ self.P)
+        return spla.splu(A.tocsc())

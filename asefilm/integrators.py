@@ -46,6 +46,16 @@ from .kernels.integrate import two_loop as _two_loop
 __all__ = ["EulerDynamics", "HeunDynamics", "ImplicitDynamics", "ImplicitSolveError"]
 
 
+class _Masked:
+    """``diag(m) P`` (``left``) or ``P^T diag(m)`` as an operator: ``@`` only."""
+
+    def __init__(self, M, mask, left):
+        self.M, self.mask, self.left = M, mask, left
+
+    def __matmul__(self, v):
+        return self.mask * (self.M @ v) if self.left else self.M @ (self.mask * v)
+
+
 class ImplicitSolveError(SimulationUnstable):
     """The minimisation of an implicit step did not converge."""
 
@@ -680,6 +690,7 @@ class ImplicitDynamics(_Scheme):
         d.update(type="implicit-dynamics", ftol=self.ftol, maxiter=self.maxiter,
                  memory=self.memory, contact_hessian=self.CONTACT_HESSIAN,
                  two_grid=self.TWO_GRID, additive_weight=self.ADDITIVE_WEIGHT,
+                 coarse_contacts=self.COARSE_CONTACTS,
                  explicit_below=self.explicit_below,
                  preconditioner=self.preconditioner, predictor=self.predictor)
         return d
@@ -836,6 +847,16 @@ class ImplicitDynamics(_Scheme):
     #: scales the whole sweep, the inverse of the contact block included;
     #: measured: 0.7 against 0.5 and 1, README "The contacts' exact Hessian")
     ADDITIVE_WEIGHT = 0.7
+    #: what the coarse correction knows of the contacts between the cells and
+    #: the gel spheres of the contact block: ``"stiffness"``, the Galerkin
+    #: coarse operator ``P^T (G + D/dt + K_c) P`` holds each such sphere's
+    #: 3x3 block ``K_c`` of its contacts' Hessian (so that a sphere held by a
+    #: stiff contact in a soft gel is stiff on the coarse grid too, as it is
+    #: in the block), factorised at every solve; ``"exclude"``, the coarse
+    #: correction leaves those spheres out (its rows there zero); ``"none"``,
+    #: the gel's operator alone (the coarse correction then moves a sphere
+    #: that a contact holds as if the gel alone held it)
+    COARSE_CONTACTS = "stiffness"
     #: a division due within this fraction of ``timestep`` is at a step's start
     DIVISION_AT_START = 1e-6
 
@@ -949,7 +970,10 @@ class ImplicitDynamics(_Scheme):
             Cb = None
             if self.TWO_GRID != "additive":  # the contacts alone, for the cycle's operator
                 Cb = coo(crow, ccol, cval)[lsel][:, lsel].tocsr()
-            return self._two_grid(sysd, s, dt, lu, gsel, lsel, Cb)
+            held = None
+            if "cell_gel" in hess:  # each gel sphere's own block of its contacts' Hessian
+                held = (hess["cell_gel"][1], hess["cell_gel"][2][:, 6:, 6:])
+            return self._two_grid(sysd, s, dt, lu, gsel, lsel, Cb, held)
         sl = s[gsel]
         buf = np.zeros(nl)
 
@@ -984,13 +1008,18 @@ class ImplicitDynamics(_Scheme):
             c = self._gelop = (gel, drag, anch.copy(), op, gb)
         return c[3]
 
-    def _two_grid(self, sysd, s, dt, lu, gsel, lsel, Cb):
+    def _two_grid(self, sysd, s, dt, lu, gsel, lsel, Cb, held=None):
         """The two-grid preconditioner over the solve's unknowns (see
-        :mod:`asefilm.gelsolve`; :attr:`TWO_GRID`), in the scaled variables:
-        ``d -> s M s d``."""
+        :mod:`asefilm.gelsolve`; :attr:`TWO_GRID`, :attr:`COARSE_CONTACTS`),
+        in the scaled variables: ``d -> s M s d``.  ``held``: ``(j, K)``, the
+        gel spheres ``j`` of the cell-gel contacts and the 3x3 blocks ``K``
+        of those contacts' Hessians on them."""
         if self.TWO_GRID not in ("additive", "multiplicative"):
             raise ValueError(f"ImplicitDynamics.TWO_GRID must be 'additive' or "
                              f"'multiplicative', got {self.TWO_GRID!r}")
+        if self.COARSE_CONTACTS not in ("stiffness", "exclude", "none"):
+            raise ValueError(f"ImplicitDynamics.COARSE_CONTACTS must be 'stiffness', "
+                             f"'exclude' or 'none', got {self.COARSE_CONTACTS!r}")
         op = self._gel_operator(sysd)
         tpos = sysd["tpos"]
         gd = (3 * tpos[op.spheres, None] + np.arange(3)).ravel()
@@ -999,7 +1028,14 @@ class ImplicitDynamics(_Scheme):
         zdiag = sysd["diag"] / dt
         buf = np.zeros(lu.shape[0])
         coarse, binv = op.at_step(dt)
+        if self.COARSE_CONTACTS == "stiffness" and held is not None and len(held[0]):
+            coarse = op.coarse_with(dt, *held)
         P, PT = op.P, op.PT
+        if self.COARSE_CONTACTS == "exclude":
+            keep = (~np.isin(gd, gsel)).astype(float)
+            P0, PT0 = P, PT
+            P = _Masked(P0, keep, left=True)
+            PT = _Masked(PT0, keep, left=False)
         jac = 1.0 / (s * s)  # unknowns outside the gel and the block: Jacobi
 
         def apply_A(z):
@@ -1047,6 +1083,81 @@ class ImplicitDynamics(_Scheme):
             d[:] = s * z
 
         return precond
+
+    def preconditioned_spectrum(self, dt, iterations=60, seed=0):
+        """Extreme eigenvalues ``(lambda_min, lambda_max)`` of the
+        preconditioned Hessian ``M H`` of a step of ``dt`` from the present
+        state (which is left as it was): Ritz values of ``iterations``
+        preconditioned conjugate-gradient iterations on ``H x = b`` (``b``
+        random from ``seed``), ``H`` applied by central differences of the
+        step's gradient (two evaluations per iteration).
+
+        A diagnostic of the solve: ``lambda_max/lambda_min`` sets its
+        iterations, ``lambda_max >> 1`` means quasi-Newton steps too long
+        along some mode (a line search of several evaluations per
+        iteration), ``lambda_min < 0`` a step's objective that is not convex
+        (``M`` is positive definite).  NaNs without unknowns.
+        """
+        saved = self._save()
+        try:
+            if self.growth is not None:
+                self.growth(self.atoms, self.time, dt)
+            xf, xm = self._noise()
+            x0 = self.atoms.positions.copy()
+            u0 = self.atoms.arrays["director"].copy()
+            E0 = self._energy()
+            sysd = self._system(dt, xf, xm)
+            s = np.sqrt(sysd["diag"] / dt + self._stiffness_diagonal(sysd))
+            precond = None
+            if self.preconditioner in ("contacts", "multigrid"):
+                precond = self._contact_preconditioner(sysd, s, dt)
+
+            def grad(y):
+                return self._objective(y / s, sysd, x0, u0, E0)[1] / s
+
+            h = 1e-7
+
+            def Hv(v):
+                nv = math.sqrt(_dot(v, v))
+                return (grad((h / nv) * v) - grad(-(h / nv) * v)) * (nv / (2 * h))
+
+            def prec(r):
+                z = r.copy()
+                if precond is not None:
+                    precond(z)
+                return z
+
+            r = np.random.default_rng(seed).standard_normal(len(s))
+            z = prec(r)
+            p = z.copy()
+            rz = _dot(r, z)
+            al, be = [], []
+            for _ in range(int(iterations)):
+                Ap = Hv(p)
+                pAp = _dot(p, Ap)
+                if abs(pAp) < 1e-300 or rz == 0.0:  # the Krylov space is exhausted
+                    break
+                a = rz / pAp
+                r -= a * Ap
+                z = prec(r)
+                rz1 = _dot(r, z)
+                al.append(a)
+                be.append(rz1 / rz)
+                rz = rz1
+                p = z + be[-1] * p
+            nk = len(al)
+            if not nk:
+                return math.nan, math.nan
+            # the Lanczos tridiagonal matrix of the CG coefficients
+            T = np.zeros((nk, nk))
+            for k in range(nk):
+                T[k, k] = 1.0 / al[k] + (be[k - 1] / al[k - 1] if k else 0.0)
+                if k + 1 < nk:
+                    T[k, k + 1] = T[k + 1, k] = math.sqrt(max(be[k], 0.0)) / al[k]
+            w = np.linalg.eigvalsh(T)
+            return float(w[0]), float(w[-1])
+        finally:
+            self._restore(saved)
 
     def _moving_network(self, gel):
         """The gel's bonds and angles with a member free to move (the far field
@@ -1189,7 +1300,6 @@ class ImplicitDynamics(_Scheme):
         if self._explicit:
             return self._explicit_step()
         atoms = self.atoms
-        calc = atoms.calc
         # after a shortened step, grow back by a factor 2 (or 4) per step
         planned = self.dt if self._dt_next is None else min(self.dt, self._dt_next)
         dt = planned

@@ -100,19 +100,11 @@ def step_time(n, params, nsteps=3):
     return (time.perf_counter() - t0) / nsteps
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--smoke", action="store_true", help="tiny sizes, runs in seconds")
-    ap.add_argument("--interval", type=int, default=100, help="steps between frames")
-    ap.add_argument("--out", default=None, help="JSON output path")
-    args = ap.parse_args(argv)
-    sizes = (200, 1000) if args.smoke else (5000, 50000)
-    frames = 3 if args.smoke else 20
-    params = Parameters()
+def _measure(sizes, frames, params, args, tmp):
+    """The rows of the table, files written under ``tmp``."""
     rows = []
-    tmp = tempfile.mkdtemp(prefix="asefilm-bench-io-")
     for n in sizes:
-        ts = step_time(n, params, nsteps=5 if args.smoke else 5)
+        ts = step_time(n, params, nsteps=5)
         for comp in (None, "lzf", "gzip"):
             path = os.path.join(tmp, f"io_{n}_{comp}.h5")
             tw = bench_write(path, n, frames, comp, params, args.interval)
@@ -129,6 +121,20 @@ def main(argv=None):
                 "step_s": ts, "interval": args.interval,
                 "write_overhead": (tw / frames) / (args.interval * ts),
             })
+    return rows
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--smoke", action="store_true", help="tiny sizes, runs in seconds")
+    ap.add_argument("--interval", type=int, default=100, help="steps between frames")
+    ap.add_argument("--out", default=None, help="JSON output path")
+    args = ap.parse_args(argv)
+    sizes = (200, 1000) if args.smoke else (5000, 50000)
+    frames = 3 if args.smoke else 20
+    params = Parameters()
+    with tempfile.TemporaryDirectory(prefix="asefilm-bench-io-") as tmp:
+        rows = _measure(sizes, frames, params, args, tmp)
     hdr = (f"{'cells':>7} {'comp':>5} {'B/cell/fr':>9} {'write fr/s':>10} {'MB/s':>7} "
            f"{'read fr/s':>9} {'MB/s':>7} {'MDA fr/s':>9} {'step s':>8} {'overhead':>8}")
     print(f"H5MD I/O, float32, flushed per frame, overhead at one frame per "

@@ -1,117 +1,87 @@
-"""The implicit solve's preconditioner: spectrum and cost, Gauss-Newton against exact contact Hessians.
+"""The implicit solve's preconditioner: spectrum and cost of its variants.
 
-Grows a G-I biofilm in a stiff gel with :class:`asefilm.integrators.ImplicitDynamics`
-(the scale benchmark's settings), then, on that state:
+Grows a G-I biofilm (by default in a stiff gel, the scale benchmark's
+settings) with :class:`asefilm.integrators.ImplicitDynamics`, then, on that
+state, for each preconditioner of :data:`VARIANTS` (the contact block of
+Gauss-Newton parts or of exact contact Hessians,
+:attr:`ImplicitDynamics.CONTACT_HESSIAN`; a coarse correction of the gel
+alone or holding the contacts' stiffness on the spheres they touch,
+:attr:`ImplicitDynamics.COARSE_CONTACTS`):
 
 * the extreme eigenvalues of the preconditioned Hessian ``M H`` of the
-  step's objective ``Phi`` at its start, for each contact block
-  (:attr:`ImplicitDynamics.CONTACT_HESSIAN`) and step: Ritz values of 60
-  (``--lanczos``) preconditioned conjugate-gradient iterations on ``H x = b``
-  (random ``b``), ``H`` applied by central differences of the gradient (two
-  evaluations each); the condition number ``lambda_max/lambda_min`` sets the
-  iterations of the solve, ``lambda_max >> 1`` a quasi-Newton step that
+  step's objective ``Phi`` at its start, for several steps
+  (:meth:`ImplicitDynamics.preconditioned_spectrum`: Ritz values of 60,
+  ``--lanczos``, preconditioned conjugate-gradient iterations, ``H`` applied
+  by central differences of the gradient); ``lambda_max/lambda_min`` sets
+  the iterations of the solve, ``lambda_max >> 1`` a quasi-Newton step that
   overshoots (a line search of several evaluations), and ``lambda_min < 0``
   a step's objective that is not convex (``M`` is positive definite; the
   condition number is then printed as inf);
-* the cost of growing on from it by ``--more`` cells with each block
+* the cost of growing on from it by ``--more`` cells with each variant
   (evaluations and wall time, one after the other on the same core).
 
     python benchmarks/bench_solver.py --cells 15 --gel-extent 36 --more 3
+    python benchmarks/bench_solver.py --E-gel 300 --gel-extent 30 --cells 20 --more 8 \
+        --out benchmarks/results/solver-300Pa.json
     python benchmarks/bench_solver.py --smoke
 
-Writes benchmarks/results/solver.json (or solver-smoke.json).
+Writes benchmarks/results/solver.json (or solver-smoke.json, or ``--out``).
 """
 from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import pathlib
 import pickle
 import sys
 import time
 
-import numpy as np
 
 from asefilm import scenes
 from asefilm.integrators import ImplicitDynamics
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
-BLOCKS = ("gauss-newton", "exact")
+#: the preconditioners compared: the contact block (each contact's Gauss-Newton
+#: part or its exact Hessian) and what the coarse correction knows of the
+#: contacts (:attr:`ImplicitDynamics.COARSE_CONTACTS`)
+VARIANTS = {
+    "gauss-newton": dict(CONTACT_HESSIAN="gauss-newton", COARSE_CONTACTS="none"),
+    "exact": dict(CONTACT_HESSIAN="exact", COARSE_CONTACTS="none"),
+    "exact+coarse": dict(CONTACT_HESSIAN="exact", COARSE_CONTACTS="stiffness"),
+}
 
 
-def ritz_extremes(dyn, dt, nlan, block):
+def ritz_extremes(dyn, dt, nlan, variant):
     """(lambda_min, lambda_max) of the preconditioned Hessian at the start of a
-    step of ``dt`` from the state of ``dyn`` (which is left unchanged)."""
-    saved = dyn._save()
-    old = ImplicitDynamics.CONTACT_HESSIAN
-    ImplicitDynamics.CONTACT_HESSIAN = block
-    try:
-        if dyn.growth is not None:
-            dyn.growth(dyn.atoms, dyn.time, dt)
-        xf, xm = dyn._noise()
-        x0 = dyn.atoms.positions.copy()
-        u0 = dyn.atoms.arrays["director"].copy()
-        E0 = dyn._energy()
-        sysd = dyn._system(dt, xf, xm)
-        s = np.sqrt(sysd["diag"] / dt + dyn._stiffness_diagonal(sysd))
-        precond = dyn._contact_preconditioner(sysd, s, dt)
+    step of ``dt`` from the state of ``dyn`` (which is left unchanged), with
+    the preconditioner of ``variant``
+    (:meth:`ImplicitDynamics.preconditioned_spectrum`)."""
+    with configured(variant):
+        dyn._gelop = None
+        return dyn.preconditioned_spectrum(dt, iterations=nlan)
 
-        def grad(y):
-            return dyn._objective(y / s, sysd, x0, u0, E0)[1] / s
 
-        n = len(s)
-        h = 1e-7
+class configured:
+    """The class attributes of a variant of :data:`VARIANTS`, set for a ``with`` block."""
 
-        def Hv(v):
-            nv = np.linalg.norm(v)
-            return (grad((h / nv) * v) - grad(-(h / nv) * v)) * (nv / (2 * h))
+    def __init__(self, variant):
+        self.settings = VARIANTS[variant]
 
-        def prec(r):
-            z = r.copy()
-            if precond is not None:
-                precond(z)
-            return z
+    def __enter__(self):
+        self.old = {k: getattr(ImplicitDynamics, k) for k in self.settings}
+        for k, v in self.settings.items():
+            setattr(ImplicitDynamics, k, v)
 
-        b = np.random.default_rng(0).standard_normal(n)
-        r = b.copy()
-        z = prec(r)
-        p = z.copy()
-        rz = r @ z
-        al, be = [], []
-        for _ in range(nlan):
-            Ap = Hv(p)
-            pAp = p @ Ap
-            if abs(pAp) < 1e-300 or rz == 0.0:  # breakdown: the Krylov space is exhausted
-                break
-            a = rz / pAp
-            r -= a * Ap
-            z = prec(r)
-            rz1 = r @ z
-            al.append(a)
-            be.append(rz1 / rz)
-            rz = rz1
-            p = z + be[-1] * p
-        nk = len(al)
-        if not nk:
-            return math.nan, math.nan
-        T = np.zeros((nk, nk))
-        for k in range(nk):
-            T[k, k] = 1.0 / al[k] + (be[k - 1] / al[k - 1] if k else 0.0)
-            if k + 1 < nk:
-                T[k, k + 1] = T[k + 1, k] = math.sqrt(max(be[k], 0.0)) / al[k]
-        w = np.linalg.eigvalsh(T)
-        return float(w[0]), float(w[-1])
-    finally:
-        ImplicitDynamics.CONTACT_HESSIAN = old
-        dyn._restore(saved)
+    def __exit__(self, *exc):
+        for k, v in self.old.items():
+            setattr(ImplicitDynamics, k, v)
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cells", type=int, default=15, help="cells grown before the measurement")
-    ap.add_argument("--more", type=int, default=3, help="cells grown on with each block")
+    ap.add_argument("--more", type=int, default=3, help="cells grown on with each variant")
     ap.add_argument("--gel-extent", type=float, default=36.0)
     ap.add_argument("--E-gel", type=float, default=1e5)
     ap.add_argument("--seed", type=int, default=0)
@@ -120,6 +90,7 @@ def main(argv=None):
     ap.add_argument("--lanczos", type=int, default=60)
     ap.add_argument("--max-wall", type=float, default=1200.0,
                     help="limit of each growing-on run, s")
+    ap.add_argument("--out", default=None, help="JSON output path")
     ap.add_argument("--smoke", action="store_true", help="3 cells in a 10 um gel, +1 (seconds)")
     a = ap.parse_args(argv)
     if a.smoke:
@@ -132,22 +103,21 @@ def main(argv=None):
     print(f"G-I, E_gel = {a.E_gel:g} Pa, {a.gel_extent:g} um box, seed {a.seed}: "
           f"{dyn.n_cells} cells in {grow_s:.1f} s ({dyn.nevaluations} evaluations)")
     spectrum = []
-    print(f"\n{'dt s':>7s} {'contact block':>13s} {'lambda_min':>11s} {'lambda_max':>11s} "
+    print(f"\n{'dt s':>7s} {'preconditioner':>14s} {'lambda_min':>11s} {'lambda_max':>11s} "
           f"{'max/min':>9s}")
     for dt in a.dt:
-        for block in BLOCKS:
-            lo, hi = ritz_extremes(dyn, dt, a.lanczos, block)
-            spectrum.append(dict(dt_s=dt, contact_hessian=block, lambda_min=lo, lambda_max=hi))
+        for var in VARIANTS:
+            lo, hi = ritz_extremes(dyn, dt, a.lanczos, var)
+            spectrum.append(dict(dt_s=dt, preconditioner=var, **VARIANTS[var],
+                                 lambda_min=lo, lambda_max=hi))
             cond = hi / lo if lo > 0 else float("inf")
-            print(f"{dt:7.3g} {block:>13s} {lo:11.4g} {hi:11.4g} {cond:9.3g}")
+            print(f"{dt:7.3g} {var:>14s} {lo:11.4g} {hi:11.4g} {cond:9.3g}")
     dyn._gelop = None  # holds factorisations, which do not pickle
     state = pickle.dumps(dyn)
     runs = []
-    previous = ImplicitDynamics.CONTACT_HESSIAN
-    print(f"\n{'contact block':>13s} {'cells':>9s} {'evaluations':>12s} {'steps':>7s} "
+    print(f"\n{'preconditioner':>14s} {'cells':>9s} {'evaluations':>12s} {'steps':>7s} "
           f"{'wall s':>8s} {'ms/eval':>8s}")
-    for block in BLOCKS:
-        ImplicitDynamics.CONTACT_HESSIAN = block
+    for var in VARIANTS:
         d = pickle.loads(state)
         e0, s0, c0 = d.nevaluations, d.nsteps, d.n_cells
         t = time.perf_counter()
@@ -158,18 +128,19 @@ def main(argv=None):
 
         status = "done"
         try:
-            d.run_until(n_cells=c0 + a.more, callback=stop)
+            with configured(var):
+                d.run_until(n_cells=c0 + a.more, callback=stop)
         except TimeoutError:
             status = f"stopped at --max-wall {a.max_wall:g} s"
         wall = time.perf_counter() - t
         ev = d.nevaluations - e0
-        runs.append(dict(contact_hessian=block, cells_from=c0, cells_to=d.n_cells,
+        runs.append(dict(preconditioner=var, **VARIANTS[var], cells_from=c0, cells_to=d.n_cells,
                          evaluations=ev, steps=d.nsteps - s0, wall_s=wall, status=status))
-        print(f"{block:>13s} {c0:4d}->{d.n_cells:<4d} {ev:12d} {d.nsteps - s0:7d} "
+        print(f"{var:>14s} {c0:4d}->{d.n_cells:<4d} {ev:12d} {d.nsteps - s0:7d} "
               f"{wall:8.1f} {1e3 * wall / max(ev, 1):8.2f}  {status}")
-    ImplicitDynamics.CONTACT_HESSIAN = previous
-    out = RESULTS / ("solver-smoke.json" if a.smoke else "solver.json")
-    RESULTS.mkdir(exist_ok=True)
+    out = pathlib.Path(a.out) if a.out else RESULTS / ("solver-smoke.json" if a.smoke
+                                                       else "solver.json")
+    out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(dict(
         command=" ".join([os.path.basename(sys.executable)] + sys.argv),
         gel_extent_um=a.gel_extent, E_gel_Pa=a.E_gel, seed=a.seed, cells=a.cells,

@@ -69,13 +69,23 @@ def scene_at(ncells, preconditioner, **kw):
     return atoms, dyn
 
 
+@pytest.fixture(scope="module")
+def grown3():
+    return scene_at(3, "multigrid")
+
+
+@pytest.mark.parametrize("coarse", ["stiffness", "exclude", "none"])
 @pytest.mark.parametrize("combine", ["additive", "multiplicative"])
-def test_two_grid_is_a_symmetric_positive_definite_operator(combine, monkeypatch):
+def test_two_grid_is_a_symmetric_positive_definite_operator(combine, coarse, grown3,
+                                                            monkeypatch):
     """L-BFGS needs its initial inverse Hessian symmetric positive definite:
     the cycle (smoothing, coarse correction, smoothing) is, with the damping
-    from the power iteration, and so is the additive ``w S + C``."""
+    from the power iteration, and so is the additive ``w S + C``, whatever
+    the coarse correction knows of the contacts."""
     monkeypatch.setattr(ImplicitDynamics, "TWO_GRID", combine)
-    atoms, dyn = scene_at(3, "multigrid")
+    monkeypatch.setattr(ImplicitDynamics, "COARSE_CONTACTS", coarse)
+    atoms, dyn = grown3
+    dyn._gelop = None  # the multiplicative cycle's damping is the operator's
     dt = dyn.dt
     sysd = dyn._system(dt, *dyn._noise())
     s = np.sqrt(sysd["diag"] / dt + dyn._stiffness_diagonal(sysd))
@@ -91,6 +101,61 @@ def test_two_grid_is_a_symmetric_positive_definite_operator(combine, monkeypatch
         M[:, k] = e
     np.testing.assert_allclose(M, M.T, rtol=0, atol=1e-9 * np.abs(M).max())
     assert np.linalg.eigvalsh(0.5 * (M + M.T)).min() > 0
+
+
+def test_coarse_operator_with_contacts_is_the_galerkin_operator():
+    """``coarse_with`` factorises ``P^T (G + drag/dt + K_c) P`` with the 3x3
+    contact blocks ``K_c`` on their spheres (a sphere that does not move is
+    left out), against the dense product."""
+    atoms = gel_only()
+    gel = atoms.calc.gel
+    anch = atoms.arrays["anchored"][:gel.n_particles]
+    spheres = np.flatnonzero(~anch)
+    op = GelOperator(atoms.calc.network_parts(anch)["active"], atoms.positions, spheres, 2.0,
+                     angles=False)
+    rng = np.random.default_rng(7)
+    # contacts on moving spheres (one sphere twice) and one on an anchored sphere
+    held = np.concatenate([rng.choice(spheres, 6, replace=False), spheres[:1],
+                           np.flatnonzero(anch)[:1]])
+    B = rng.standard_normal((len(held), 3, 3))
+    # contacts as stiff as the gel's bonds on a sphere
+    K = op.G.diagonal().mean() * np.einsum("mij,mkj->mik", B, B)
+    dt = 0.5
+    Kc = np.zeros((3 * op.ng, 3 * op.ng))
+    where = {a: k for k, a in enumerate(spheres)}
+    for a, Kb in zip(held, K):
+        if a in where:
+            k = 3 * where[a]
+            Kc[k:k + 3, k:k + 3] += Kb
+    P = op.P.toarray()
+    A = P.T @ (op.G.toarray() + (op.drag / dt) * np.eye(3 * op.ng) + Kc) @ P
+    b = rng.standard_normal(A.shape[0])
+    np.testing.assert_allclose(op.coarse_with(dt, held, K).solve(b), np.linalg.solve(A, b),
+                               rtol=1e-9, atol=1e-12 * np.abs(np.linalg.solve(A, b)).max())
+    # without the contacts it is the cached operator of the step
+    A0 = P.T @ (op.G.toarray() + (op.drag / dt) * np.eye(3 * op.ng)) @ P
+    np.testing.assert_allclose(op.at_step(dt)[0].solve(b), np.linalg.solve(A0, b), rtol=1e-9)
+    assert np.abs(np.linalg.solve(A, b) - np.linalg.solve(A0, b)).max() > 1e-3 * \
+        np.abs(np.linalg.solve(A0, b)).max()  # the contacts matter
+
+
+def test_coarse_correction_holds_the_contacts_in_a_soft_gel(monkeypatch):
+    """In a soft gel the cells' contacts are far stiffer than the gel around
+    the spheres they touch.  A coarse correction of the gel alone moves those
+    spheres as if the gel alone held them, and the preconditioned Hessian's
+    largest eigenvalue is several times one (a quasi-Newton step too long
+    along that mode: a line search on every iteration); with the contacts'
+    stiffness in the coarse operator it stays near that of the additive
+    form, ``w + 1`` (measured: 2.5 against 13 at dt = 30 s, seed 3)."""
+    atoms = scenes.embedded(seed=3, gel_extent=10.0, E_gel=300.0)
+    dyn = ImplicitDynamics(atoms, 30.0, seed=3, ftol=1e-2, growth_speedup=1e3)
+    dyn.run_until(n_cells=3)
+    top = {}
+    for coarse in ("stiffness", "none"):
+        monkeypatch.setattr(ImplicitDynamics, "COARSE_CONTACTS", coarse)
+        top[coarse] = dyn.preconditioned_spectrum(30.0)[1]
+    assert top["stiffness"] < 1.0 + ImplicitDynamics.ADDITIVE_WEIGHT + 1.0
+    assert top["none"] > 2.0 * top["stiffness"]
 
 
 def test_multigrid_reaches_the_steps_of_the_contact_block_in_fewer_evaluations():
