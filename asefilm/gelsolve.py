@@ -107,6 +107,54 @@ def gel_gn_terms(net, x, loc, near, rows, cols, vals, *, bonds=True, angles=True
         vals.append(v)
 
 
+#: coarse operators up to this many unknowns are factorised dense (Cholesky),
+#: larger ones by sparse LU (measured on a 741-unknown coarse operator, 17 %
+#: of its entries nonzero: 4.1 against 18 ms)
+DENSE_COARSE = 1500
+
+
+#: the coarse operator's diagonal shift, relative to its largest diagonal entry
+#: (see :func:`factorise`)
+COARSE_SHIFT = 1e-10
+
+
+class _Cholesky:
+    """Dense Cholesky factor of a symmetric positive definite matrix, with
+    ``solve(b)``."""
+
+    def __init__(self, A):
+        import scipy.linalg as sl
+        self._c = sl.cho_factor(A, lower=True, check_finite=False, overwrite_a=True)
+
+    def solve(self, b):
+        import scipy.linalg as sl
+        return sl.cho_solve(self._c, b, check_finite=False)
+
+
+def factorise(A):
+    """A factor of the coarse operator ``A`` (sparse, symmetric positive
+    semi-definite) with ``solve(b)``: dense Cholesky up to
+    :data:`DENSE_COARSE` unknowns, sparse LU above.
+
+    The coarse operator ``P^T M P`` is singular where the interpolation
+    ``P`` is (coarse nodes whose spheres lie on a plane), and a factorisation
+    of it then returns round-off along the null vectors ``v`` (``P v = 0``)
+    that the prolongation does not remove (tested).  Both factorise
+    ``A + COARSE_SHIFT max(diag A) I``: the solution's part along ``v`` is
+    then the round-off of ``v . P^T r = 0`` over the shift, which ``P``
+    multiplies by its own round-off, and every other part changes by about
+    the shift over the eigenvalue.
+    """
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+    shift = COARSE_SHIFT * max(float(A.diagonal().max()), 1e-300)
+    if A.shape[0] <= DENSE_COARSE:
+        D = A.toarray()
+        D[np.diag_indices_from(D)] += shift
+        return _Cholesky(D)
+    return spla.splu((A + shift * sp.identity(A.shape[0], format="csc")).tocsc())
+
+
 class GelOperator:
     """The moving gel's Gauss-Newton Hessian and its coarse space.
 
@@ -202,7 +250,6 @@ class GelOperator:
         """``(coarse, binv)`` for a step ``dt`` (cached per ``dt``): the
         factorised coarse operator ``P^T (G + drag/dt) P`` and the inverses
         (ng, 3, 3) of the 3x3 diagonal blocks of ``G + drag/dt``."""
-        import scipy.sparse.linalg as spla
         out = self._coarse.pop(dt, None)
         if out is not None:
             self._coarse[dt] = out  # the most recently used last
@@ -210,7 +257,7 @@ class GelOperator:
             if len(self._coarse) >= 16:  # the least recently used out (a halving cascade
                 del self._coarse[next(iter(self._coarse))]  # visits ~15 steps)
             sg = self.drag / dt
-            out = self._coarse[dt] = (spla.splu((self._PGP + sg * self._PP).tocsc()),
+            out = self._coarse[dt] = (factorise(self._PGP + sg * self._PP),
                                       np.linalg.inv(self.blocks + sg * np.eye(3)))
         return out
 
@@ -221,7 +268,6 @@ class GelOperator:
         the contacts that hold them.  Not cached (the contacts change with
         every solve)."""
         import scipy.sparse as sp
-        import scipy.sparse.linalg as spla
         spheres = np.asarray(spheres, np.int64)
         loc = np.full(max(int(spheres.max(initial=-1)), int(self.spheres.max(initial=-1))) + 1,
                       -1)
@@ -230,5 +276,4 @@ class GelOperator:
         blocks_coo([(loc[spheres], 3)], np.asarray(K, float), rows, cols, vals)
         n = 3 * self.ng
         Kc = sp.csr_matrix((vals[0], (rows[0], cols[0])), shape=(n, n))
-        A = self._PGP + (self.drag / dt) * self._PP + (self.PT @ Kc @ self.P)
-        return spla.splu(A.tocsc())
+        return factorise(self._PGP + (self.drag / dt) * self._PP + (self.PT @ Kc @ self.P))

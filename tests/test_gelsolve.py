@@ -130,13 +130,44 @@ def test_coarse_operator_with_contacts_is_the_galerkin_operator():
     P = op.P.toarray()
     A = P.T @ (op.G.toarray() + (op.drag / dt) * np.eye(3 * op.ng) + Kc) @ P
     b = rng.standard_normal(A.shape[0])
-    np.testing.assert_allclose(op.coarse_with(dt, held, K).solve(b), np.linalg.solve(A, b),
-                               rtol=1e-9, atol=1e-12 * np.abs(np.linalg.solve(A, b)).max())
+
+    def close(F, A):
+        # the factorisation's shift of 1e-10 max(diag) moves the solution by
+        # about 1e-10 max(diag)/lambda_min relative
+        w = np.linalg.eigvalsh(A)
+        x = np.linalg.solve(A, b)
+        tol = 10 * 1e-10 * A.diagonal().max() / w[0] + 1e-12
+        np.testing.assert_allclose(F.solve(b), x, rtol=0, atol=tol * np.abs(x).max())
+
+    close(op.coarse_with(dt, held, K), A)
     # without the contacts it is the cached operator of the step
     A0 = P.T @ (op.G.toarray() + (op.drag / dt) * np.eye(3 * op.ng)) @ P
-    np.testing.assert_allclose(op.at_step(dt)[0].solve(b), np.linalg.solve(A0, b), rtol=1e-9)
+    close(op.at_step(dt)[0], A0)
     assert np.abs(np.linalg.solve(A, b) - np.linalg.solve(A0, b)).max() > 1e-3 * \
         np.abs(np.linalg.solve(A0, b)).max()  # the contacts matter
+
+
+@pytest.mark.parametrize("dense", [True, False])
+def test_singular_coarse_operator_gives_the_pseudo_inverse_correction(dense, monkeypatch):
+    """Where the interpolation is rank deficient (coarse nodes whose spheres
+    lie on a plane) the coarse operator ``P^T M P`` is singular; the
+    prolongated correction ``P A^-1 P^T r`` is still that of the
+    pseudo-inverse, finite, for the dense and the sparse factorisation."""
+    import scipy.sparse as sp
+    from asefilm import gelsolve
+    monkeypatch.setattr(gelsolve, "DENSE_COARSE", 10**6 if dense else 0)
+    rng = np.random.default_rng(2)
+    n, m = 40, 12
+    P = rng.standard_normal((n, m))
+    P[:, -1] = P[:, 0] - 2.0 * P[:, 1]  # one null vector of P
+    B = rng.standard_normal((n, n))
+    M = B @ B.T + n * np.eye(n)
+    A = P.T @ M @ P
+    r = rng.standard_normal(n)
+    want = P @ np.linalg.pinv(A) @ P.T @ r
+    got = P @ gelsolve.factorise(sp.csr_matrix(A)).solve(P.T @ r)
+    assert np.all(np.isfinite(got))
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-6 * np.abs(want).max())
 
 
 def test_coarse_correction_holds_the_contacts_in_a_soft_gel(monkeypatch):
