@@ -18,7 +18,9 @@ are small, so the operator of a deformed gel differs little, and the L-BFGS
 pairs correct what it misses.  On top of it a coarse space of trilinear
 interpolation from a regular grid of spacing ``H`` (:data:`COARSE_SPACING`
 gel spacings) carries the smooth, long-range part of the response, with the
-Galerkin coarse operator ``P^T (G + D/dt) P`` factorised exactly.
+Galerkin coarse operator ``P^T (G + D/dt) P`` factorised (:func:`factorise`;
+the implicit solve adds the stiffness of the cells' contacts on the spheres
+they touch, :meth:`GelOperator.coarse_with`).
 
 The preconditioner of the solve (``ImplicitDynamics(preconditioner="multigrid")``)
 combines a block-Jacobi sweep ``S`` (the cells and the gel spheres touching
@@ -107,51 +109,29 @@ def gel_gn_terms(net, x, loc, near, rows, cols, vals, *, bonds=True, angles=True
         vals.append(v)
 
 
-#: coarse operators up to this many unknowns are factorised dense (Cholesky),
-#: larger ones by sparse LU (measured on a 741-unknown coarse operator, 17 %
-#: of its entries nonzero: 4.1 against 18 ms)
-DENSE_COARSE = 1500
-
-
 #: the coarse operator's diagonal shift, relative to its largest diagonal entry
 #: (see :func:`factorise`)
 COARSE_SHIFT = 1e-10
 
 
-class _Cholesky:
-    """Dense Cholesky factor of a symmetric positive definite matrix, with
-    ``solve(b)``."""
-
-    def __init__(self, A):
-        import scipy.linalg as sl
-        self._c = sl.cho_factor(A, lower=True, check_finite=False, overwrite_a=True)
-
-    def solve(self, b):
-        import scipy.linalg as sl
-        return sl.cho_solve(self._c, b, check_finite=False)
-
-
 def factorise(A):
-    """A factor of the coarse operator ``A`` (sparse, symmetric positive
-    semi-definite) with ``solve(b)``: dense Cholesky up to
-    :data:`DENSE_COARSE` unknowns, sparse LU above.
+    """A sparse LU factor (``solve(b)``) of the coarse operator ``A``
+    (symmetric positive semi-definite).
 
     The coarse operator ``P^T M P`` is singular where the interpolation
-    ``P`` is (coarse nodes whose spheres lie on a plane), and a factorisation
-    of it then returns round-off along the null vectors ``v`` (``P v = 0``)
-    that the prolongation does not remove (tested).  Both factorise
-    ``A + COARSE_SHIFT max(diag A) I``: the solution's part along ``v`` is
-    then the round-off of ``v . P^T r = 0`` over the shift, which ``P``
-    multiplies by its own round-off, and every other part changes by about
-    the shift over the eigenvalue.
+    ``P`` is (coarse nodes whose spheres lie on a plane), and its LU then
+    returns round-off along the null vectors ``v`` (``P v = 0``) that the
+    prolongation does not remove (tested).  So ``A + COARSE_SHIFT max(diag
+    A) I`` is factorised: the solution's part along ``v`` is then the
+    round-off of ``v . P^T r = 0`` over the shift, which ``P`` multiplies by
+    its own round-off, and every other part changes by about the shift over
+    the eigenvalue.  (A dense Cholesky was 4x faster at 741 unknowns with
+    one BLAS thread, and 10-100x slower with the threaded BLAS on two busy
+    cores, so it is not used.)
     """
     import scipy.sparse as sp
     import scipy.sparse.linalg as spla
     shift = COARSE_SHIFT * max(float(A.diagonal().max()), 1e-300)
-    if A.shape[0] <= DENSE_COARSE:
-        D = A.toarray()
-        D[np.diag_indices_from(D)] += shift
-        return _Cholesky(D)
     return spla.splu((A + shift * sp.identity(A.shape[0], format="csc")).tocsc())
 
 

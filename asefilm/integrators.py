@@ -441,7 +441,9 @@ class ImplicitDynamics(_Scheme):
     rotational stiffness of nearly parallel neighbours, whose closest points
     run along the rods as they turn, which a Gauss-Newton block misses) and,
     for the gel, a two-grid preconditioner over the moving
-    spheres (``preconditioner="multigrid"``: the gel's elastic response), starting
+    spheres (``preconditioner="multigrid"``: the gel's elastic response, its
+    coarse operator holding the stiffness of the contacts on the spheres
+    they touch, :attr:`COARSE_CONTACTS`), starting
     from the previous step's velocities times ``dt`` (``predictor=True``;
     from ``dq = 0`` when that does not lower ``Phi``).  Convergence: the residual
     of the step equations, ``r = Z dq/dt - F - f_nc`` per agent, satisfies
@@ -853,7 +855,9 @@ class ImplicitDynamics(_Scheme):
     #: 3x3 block ``K_c`` of its contacts' Hessian (so that a sphere held by a
     #: stiff contact in a soft gel is stiff on the coarse grid too, as it is
     #: in the block), factorised at every solve; ``"exclude"``, the coarse
-    #: correction leaves those spheres out (its rows there zero); ``"none"``,
+    #: correction leaves out every gel sphere of the block (its rows and
+    #: columns there zero, the coarse operator unchanged: not the Galerkin
+    #: operator of the reduced space); ``"none"``,
     #: the gel's operator alone (the coarse correction then moves a sphere
     #: that a contact holds as if the gel alone held it)
     COARSE_CONTACTS = "stiffness"
@@ -1127,15 +1131,19 @@ class ImplicitDynamics(_Scheme):
                     precond(z)
                 return z
 
+            if not len(s):
+                return math.nan, math.nan
             r = np.random.default_rng(seed).standard_normal(len(s))
             z = prec(r)
             p = z.copy()
             rz = _dot(r, z)
             al, be = [], []
             for _ in range(int(iterations)):
+                if rz == 0.0:  # the Krylov space is exhausted
+                    break
                 Ap = Hv(p)
                 pAp = _dot(p, Ap)
-                if abs(pAp) < 1e-300 or rz == 0.0:  # the Krylov space is exhausted
+                if abs(pAp) < 1e-300:
                     break
                 a = rz / pAp
                 r -= a * Ap

@@ -145,7 +145,8 @@ def main(argv=None):
         command=" ".join([os.path.basename(sys.executable)] + sys.argv),
         gel_extent_um=a.gel_extent, E_gel_Pa=a.E_gel, seed=a.seed, cells=a.cells,
         threads=os.environ.get("NUMBA_NUM_THREADS", "all"), grow_s=grow_s,
-        two_grid=ImplicitDynamics.TWO_GRID, additive_weight=ImplicitDynamics.ADDITIVE_WEIGHT,
+        two_grid=ImplicitDynamics.TWO_GRID, coarse_contacts=ImplicitDynamics.COARSE_CONTACTS,
+        blas_threads=os.environ.get("OPENBLAS_NUM_THREADS", "default"), additive_weight=ImplicitDynamics.ADDITIVE_WEIGHT,
         spectrum=spectrum, runs=runs), indent=1))
     print(f"\nwritten {out}")
 

@@ -115,8 +115,8 @@ def test_coarse_operator_with_contacts_is_the_galerkin_operator():
                      angles=False)
     rng = np.random.default_rng(7)
     # contacts on moving spheres (one sphere twice) and one on an anchored sphere
-    held = np.concatenate([rng.choice(spheres, 6, replace=False), spheres[:1],
-                           np.flatnonzero(anch)[:1]])
+    some = rng.choice(spheres, 6, replace=False)
+    held = np.concatenate([some, some[:1], spheres[:1], np.flatnonzero(anch)[:1]])
     B = rng.standard_normal((len(held), 3, 3))
     # contacts as stiff as the gel's bonds on a sphere
     K = op.G.diagonal().mean() * np.einsum("mij,mkj->mik", B, B)
@@ -147,15 +147,14 @@ def test_coarse_operator_with_contacts_is_the_galerkin_operator():
         np.abs(np.linalg.solve(A0, b)).max()  # the contacts matter
 
 
-@pytest.mark.parametrize("dense", [True, False])
-def test_singular_coarse_operator_gives_the_pseudo_inverse_correction(dense, monkeypatch):
+def test_singular_coarse_operator_gives_the_pseudo_inverse_correction():
     """Where the interpolation is rank deficient (coarse nodes whose spheres
     lie on a plane) the coarse operator ``P^T M P`` is singular; the
     prolongated correction ``P A^-1 P^T r`` is still that of the
-    pseudo-inverse, finite, for the dense and the sparse factorisation."""
+    pseudo-inverse (without the shift the LU's round-off along the null
+    vector gave an error of order one)."""
     import scipy.sparse as sp
     from asefilm import gelsolve
-    monkeypatch.setattr(gelsolve, "DENSE_COARSE", 10**6 if dense else 0)
     rng = np.random.default_rng(2)
     n, m = 40, 12
     P = rng.standard_normal((n, m))
@@ -167,7 +166,10 @@ def test_singular_coarse_operator_gives_the_pseudo_inverse_correction(dense, mon
     want = P @ np.linalg.pinv(A) @ P.T @ r
     got = P @ gelsolve.factorise(sp.csr_matrix(A)).solve(P.T @ r)
     assert np.all(np.isfinite(got))
-    np.testing.assert_allclose(got, want, rtol=0, atol=1e-6 * np.abs(want).max())
+    # the shift over the smallest non-zero eigenvalue
+    lam = np.linalg.eigvalsh(A)[1]
+    tol = 10 * gelsolve.COARSE_SHIFT * A.diagonal().max() / lam
+    np.testing.assert_allclose(got, want, rtol=0, atol=tol * np.abs(want).max())
 
 
 def test_coarse_correction_holds_the_contacts_in_a_soft_gel(monkeypatch):
@@ -176,8 +178,8 @@ def test_coarse_correction_holds_the_contacts_in_a_soft_gel(monkeypatch):
     spheres as if the gel alone held them, and the preconditioned Hessian's
     largest eigenvalue is several times one (a quasi-Newton step too long
     along that mode: a line search on every iteration); with the contacts'
-    stiffness in the coarse operator it stays near that of the additive
-    form, ``w + 1`` (measured: 2.5 against 13 at dt = 30 s, seed 3)."""
+    stiffness in the coarse operator it is several times smaller (measured:
+    2.5 against 13 at dt = 30 s, seed 3)."""
     atoms = scenes.embedded(seed=3, gel_extent=10.0, E_gel=300.0)
     dyn = ImplicitDynamics(atoms, 30.0, seed=3, ftol=1e-2, growth_speedup=1e3)
     dyn.run_until(n_cells=3)
@@ -185,8 +187,7 @@ def test_coarse_correction_holds_the_contacts_in_a_soft_gel(monkeypatch):
     for coarse in ("stiffness", "none"):
         monkeypatch.setattr(ImplicitDynamics, "COARSE_CONTACTS", coarse)
         top[coarse] = dyn.preconditioned_spectrum(30.0)[1]
-    assert top["stiffness"] < 1.0 + ImplicitDynamics.ADDITIVE_WEIGHT + 1.0
-    assert top["none"] > 2.0 * top["stiffness"]
+    assert top["none"] > 3.0 * top["stiffness"]
 
 
 def test_multigrid_reaches_the_steps_of_the_contact_block_in_fewer_evaluations():
