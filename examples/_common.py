@@ -57,9 +57,10 @@ def parser(description, cells=60, gel_extent=16.0, speedup=1e3, with_moduli=True
     ap.add_argument("--ftol", type=float, default=1.0,
                     help="residual force of an implicit solve (pN; README: as accurate as "
                          "1e-2 pN in 0.3-100 kPa gels with 36-46 %% fewer evaluations)")
-    ap.add_argument("--maxiter", type=int, default=80,
+    ap.add_argument("--maxiter", type=int, default=200,
                     help="implicit: L-BFGS iterations before a solve is retried at half the "
-                         "step (README: the same steps as 500 with half the evaluations)")
+                         "step (README 'Not done yet': 5-18 %% fewer evaluations than 80 "
+                         "from 20-25-cell states, the same on small boxes)")
     ap.add_argument("--far-field", type=float, default=0.05,
                     help="gel scenes: confinement-error bound of the far field "
                          "(asefilm.gel.ActiveRegion; the gel beyond its radius is not "
