@@ -93,6 +93,7 @@ def run(cells, gel_extent, E_gel, timestep, ftol, speedup, seed, max_wall, repor
                 gyration_radius_um=rg, boundary_error_estimate=box_err,
                 far_field=far_field or 0.0, far_field_boundary=boundary,
                 contact_hessian=contact_hessian, two_grid=dyn.TWO_GRID,
+                coarse_contacts=dyn.COARSE_CONTACTS,
                 additive_weight=dyn.ADDITIVE_WEIGHT,
                 far_field_error=ff_err,
                 closest_point_eps=atoms.calc.params.closest_point_eps,
