@@ -43,7 +43,7 @@ def peak_rss_mb():
 
 
 def run(cells, gel_extent, E_gel, timestep, ftol, speedup, seed, max_wall, report,
-        far_field=None, boundary="elastic", maxiter=80, contact_hessian="exact"):
+        far_field=None, boundary="elastic", maxiter=200, contact_hessian="exact"):
     t0 = time.perf_counter()
     atoms = scenes.embedded(seed=seed, gel_extent=gel_extent, E_gel=E_gel,
                             far_field=far_field or None, far_field_boundary=boundary)
@@ -117,8 +117,9 @@ def main(argv=None):
     ap.add_argument("--far-field", type=float, default=0.05,
                     help="confinement-error bound of the frozen far field "
                          "(asefilm.gel.ActiveRegion); 0: all the gel moves")
-    ap.add_argument("--maxiter", type=int, default=80,
-                    help="L-BFGS iterations before a solve is retried at half the step")
+    ap.add_argument("--maxiter", type=int, default=200,
+                    help="L-BFGS iterations before a solve is retried at half the step "
+                         "(the examples' setting)")
     ap.add_argument("--far-field-boundary", choices=("elastic", "fixed"), default="elastic",
                     help="surface of the moving gel (asefilm.gel.ActiveRegion)")
     ap.add_argument("--contact-hessian", choices=("exact", "gauss-newton"), default="exact",
