@@ -35,7 +35,7 @@ import numpy as np
 
 from .agents import CELL, GEL
 from .dynamics import OverdampedDynamics, SimulationUnstable
-from .gelsolve import blocks_coo, gel_gn_terms
+from .gelsolve import blocks_coo, gel_gn_terms, spd_lu
 from .kernels.integrate import advance, step_displacements
 from .kernels.integrate import dot as _dot
 from .kernels.integrate import first_loop as _first_loop
@@ -832,6 +832,17 @@ class ImplicitDynamics(_Scheme):
     #: 16 um G-I box, 100 kPa, to 4 cells: 1 layer saved 7 % of the evaluations
     #: and made each factorisation 6x dearer, 81 against 12 ms)
     GEL_LAYERS = 0
+    #: whether the contact block holds the Gauss-Newton Hessians of the gel's
+    #: bond angles among its spheres (bonds always).  The angles couple second
+    #: neighbours, so they make the block denser and its factorisation dearer;
+    #: without them (driver scripts, from pickled states, 80 steps each, the
+    #: two settings side by side on the two cores) a 30 um G-I box at 300 Pa
+    #: took 4,002 evaluations in 43.5 s against 3,547 in 54.4 s from 60 cells
+    #: and 4,602 in 74.6 s against 4,366 in 116.2 s from 100 cells; a 30 um
+    #: G-II box at 30 kPa from 90 cells 2,004 in 29.8 s against 1,979 in
+    #: 34.7 s; the 16 um G-I box at 100 kPa to 12 cells, seeds 0 and 1,
+    #: 11,432 / 13,925 evaluations against 16,406 / 11,935 (the paths differ)
+    BLOCK_ANGLES = False
     #: the contacts' part of the contact block: ``"exact"``, the positive
     #: semi-definite part of each contact's exact Hessian
     #: (:meth:`BiofilmCalculator.contact_hessians`), or ``"gauss-newton"``,
@@ -875,11 +886,11 @@ class ImplicitDynamics(_Scheme):
         :attr:`CONTACT_HESSIAN` = ``"exact"``, the default; ``"gauss-newton"``:
         ``k J J^T`` alone, :meth:`BiofilmCalculator.contact_jacobians`), and
         the Gauss-Newton Hessian of each gel
-        bond (``k_r n n^T``) and bond angle (``k_zeta grad(zeta) grad(zeta)^T``)
-        with a member in the set (terms reaching outside it enter with the
+        bond (``k_r n n^T``) and, with :attr:`BLOCK_ANGLES`, bond angle
+        (``k_zeta grad(zeta) grad(zeta)^T``) with a member in the set (terms reaching outside it enter with the
         outside fixed), and the exact 6x6 Hessian block of each cell's
         substrate energy (central differences, negative eigenvalues flipped).
-        That matrix is factorised (sparse LU) once per solve; every other
+        That matrix is factorised (:func:`~asefilm.gelsolve.spd_lu`) once per solve; every other
         unknown keeps the Jacobi scaling (the identity in the scaled
         variables).  Returns ``precond(d)``, which applies ``s P^-1 s`` in
         the solve's scaled variables ``y = s q``, or None without cells.
@@ -890,7 +901,6 @@ class ImplicitDynamics(_Scheme):
         docstring).
         """
         import scipy.sparse as sp
-        import scipy.sparse.linalg as spla
         atoms = self.atoms
         calc = atoms.calc
         cells, dofs, tpos = self._cell_dofs(sysd)
@@ -954,7 +964,8 @@ class ImplicitDynamics(_Scheme):
         terms = getattr(calc, "terms", ())
         if len(gels) and gel is not None:
             gel_gn_terms(self._moving_network(gel), atoms.positions, loc, near, rows, cols, vals,
-                         bonds="gel_bonds" in terms, angles="gel_angles" in terms)
+                         bonds="gel_bonds" in terms,
+                         angles=self.BLOCK_ANGLES and "gel_angles" in terms)
         if "cell_substrate" in terms:
             Hs = self._substrate_hessian(cells)
             ra = 6 * np.arange(nc)[:, None] + np.arange(6)
@@ -968,7 +979,7 @@ class ImplicitDynamics(_Scheme):
             return sp.csc_matrix((np.concatenate(v), (np.concatenate(r), np.concatenate(c))),
                                  shape=(nl, nl))
         H = coo(rows + crow, cols + ccol, vals + cval)  # one conversion, duplicates summed
-        lu = spla.splu(H)
+        lu = spd_lu(H)  # friction + PSD Hessians: SPD
         if self.preconditioner == "multigrid" and gel is not None and "gel_bonds" in terms \
                 and len(gel.bonds) and self._gel_operator(sysd).ncoarse:
             Cb = None

@@ -178,8 +178,11 @@ def test_coarse_correction_holds_the_contacts_in_a_soft_gel(monkeypatch):
     spheres as if the gel alone held them, and the preconditioned Hessian's
     largest eigenvalue is several times one (a quasi-Newton step too long
     along that mode: a line search on every iteration); with the contacts'
-    stiffness in the coarse operator it is several times smaller (measured:
-    2.5 against 13 at dt = 30 s, seed 3)."""
+    stiffness in the coarse operator it is smaller (measured at dt = 30 s,
+    seed 3: 2.5 against 5.3; 2.5 against 13 in the 3-cell state that the
+    solve reached while its contact block held the gel's bond angles, so the
+    ratio is the state's; with or without those angles at this state the
+    largest eigenvalues agree to 0.2 %)."""
     atoms = scenes.embedded(seed=3, gel_extent=10.0, E_gel=300.0)
     dyn = ImplicitDynamics(atoms, 30.0, seed=3, ftol=1e-2, growth_speedup=1e3)
     dyn.run_until(n_cells=3)
@@ -187,7 +190,8 @@ def test_coarse_correction_holds_the_contacts_in_a_soft_gel(monkeypatch):
     for coarse in ("stiffness", "none"):
         monkeypatch.setattr(ImplicitDynamics, "COARSE_CONTACTS", coarse)
         top[coarse] = dyn.preconditioned_spectrum(30.0)[1]
-    assert top["none"] > 3.0 * top["stiffness"]
+    assert top["stiffness"] < 3.0
+    assert top["none"] > 1.5 * top["stiffness"]
 
 
 def test_multigrid_reaches_the_steps_of_the_contact_block_in_fewer_evaluations():
@@ -248,3 +252,30 @@ def test_compiled_gauss_newton_entries_match_the_numpy_reference(bonds, angles):
                                   shape=(n, n)).toarray())
     assert np.abs(mats[1]).max() > 0
     np.testing.assert_allclose(mats[0], mats[1], rtol=0, atol=1e-12 * np.abs(mats[1]).max())
+
+
+def test_spd_lu_is_backward_stable_on_a_badly_scaled_spd_matrix():
+    """The symmetric-mode factorisation (diagonal pivots, one ordering of
+    rows and columns) of a sparse SPD matrix whose rows span eight decades,
+    like the contact block's friction and contact stiffnesses, solves to a
+    componentwise backward error ``max |A x - b| / (|A| |x| + |b|)`` of a
+    few ulps (measured 2.1e-16; SuperLU's default partial pivoting gave
+    1.1e-13 here), and to the forward error its condition number allows."""
+    import scipy.sparse as sp
+    from asefilm import gelsolve
+    rng = np.random.default_rng(4)
+    n = 300
+    B = sp.random(n, n, density=0.02, random_state=5) + sp.identity(n)
+    D = sp.diags(10.0 ** rng.uniform(-3, 5, n))
+    A = (D @ B @ B.T @ D).tocsc()
+    b = rng.standard_normal(n)
+    x = gelsolve.spd_lu(A).solve(b)
+    backward = np.abs(A @ x - b) / (abs(A) @ np.abs(x) + np.abs(b))
+    assert backward.max() < 1e-14
+    D1 = sp.diags(10.0 ** rng.uniform(-1, 1, n))  # moderately conditioned
+    A1 = (D1 @ B @ B.T @ D1).tocsc()
+    want = np.linalg.solve(A1.toarray(), b)
+    cond = np.linalg.cond(A1.toarray())
+    assert cond < 1e12
+    np.testing.assert_allclose(gelsolve.spd_lu(A1).solve(b), want, rtol=0,
+                               atol=10 * cond * np.finfo(float).eps * np.abs(want).max())

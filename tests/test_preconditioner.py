@@ -210,7 +210,7 @@ def dense_preconditioner(dyn, sysd, s, dt):
     solve's unknowns, densely: on the cells and the gel spheres touching
     them ``Z/dt`` + each contact's block (its exact Hessian's positive part,
     or ``k J J^T`` with ``CONTACT_HESSIAN = "gauss-newton"``) + ``k J J^T``
-    over gel bonds and angles with a member among them (+ the substrate
+    over gel bonds (and angles, with ``BLOCK_ANGLES``) with a member among them (+ the substrate
     blocks); ``s^2`` on every other unknown."""
     assert dyn.GEL_LAYERS == 0  # the block below: cells and the spheres they touch
     atoms = dyn.atoms
@@ -261,7 +261,7 @@ def dense_preconditioner(dyn, sysd, s, dt):
             n = (x[j] - x[i]) / np.linalg.norm(x[j] - x[i])
             add([(int(i), -n), (int(j), n)], k)
     for (i, v, j), k in zip(gel.angles, gel.k_angle):
-        if i in touched or v in touched or j in touched:
+        if dyn.BLOCK_ANGLES and (i in touched or v in touched or j in touched):
             a, c = x[i] - x[v], x[j] - x[v]
             la, lc = np.linalg.norm(a), np.linalg.norm(c)
             cz = a @ c / (la * lc)
@@ -285,13 +285,16 @@ def grown(scene, ncells, **kw):
     return atoms, dyn
 
 
+@pytest.mark.parametrize("angles", [False, True])
 @pytest.mark.parametrize("contacts", ["exact", "gauss-newton"])
 @pytest.mark.parametrize("scene", ["embedded", "sandwiched"])
-def test_preconditioner_applies_the_exact_inverse(scene, contacts, monkeypatch):
+def test_preconditioner_applies_the_exact_inverse(scene, contacts, angles, monkeypatch):
     """In scaled variables ``y = s q`` the preconditioner is
     ``d -> s P^-1 (s d)`` for the matrix ``P`` above (the identity in ``y``
-    on the unknowns outside the block), with either contact Hessian."""
+    on the unknowns outside the block), with either contact Hessian, with
+    and without the gel's bond angles in the block."""
     monkeypatch.setattr(ImplicitDynamics, "CONTACT_HESSIAN", contacts)
+    monkeypatch.setattr(ImplicitDynamics, "BLOCK_ANGLES", angles)
     kw = dict(gel_extent=10.0) if scene == "embedded" else dict(gel_extent=(10.0, 10.0, 6.0),
                                                                   E_gel=300.0)
     atoms, dyn = grown(getattr(scenes, scene), 3, **kw)
