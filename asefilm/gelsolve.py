@@ -41,7 +41,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["GelOperator", "COARSE_SPACING", "gel_gn_terms"]
+__all__ = ["GelOperator", "COARSE_SPACING", "gel_gn_terms", "spd_lu"]
 
 #: coarse grid spacing in gel spacings (measured, see ImplicitDynamics)
 COARSE_SPACING = 3.0
@@ -120,10 +120,12 @@ def spd_lu(A):
     SuperLU in its symmetric mode: a minimum-degree ordering of ``A + A^T``
     applied to rows and columns alike, and the diagonal taken as pivot (no
     row exchanges, which an SPD matrix does not need: ``L D L^T`` without
-    pivoting is backward stable for it).  Against the default (column
-    ordering COLAMD, partial pivoting), measured on the implicit solve's
-    matrices of a 30 um G-I box in a 300 Pa gel at 100 cells: the contact
-    block (2,943 unknowns, 319,671 entries) 209 ms against 442 ms and 2.4
+    pivoting is backward stable for it; SuperLU still forms ``L U``).
+    Against the default (column ordering COLAMD, partial pivoting), measured
+    on the implicit solve's matrices of a 30 um G-I box in a 300 Pa gel at
+    100 cells: the contact block (2,943 unknowns, 319,671 entries, with the
+    gel's bond angles in it, see ``ImplicitDynamics.BLOCK_ANGLES``) 209 ms
+    against 442 ms and 2.4
     against 3.3 million entries in the factors; the coarse operator (1,110
     unknowns, 210,222 entries) 31.5 against 59.8 ms; each solve 1.4x faster.
     """

@@ -692,7 +692,7 @@ class ImplicitDynamics(_Scheme):
         d.update(type="implicit-dynamics", ftol=self.ftol, maxiter=self.maxiter,
                  memory=self.memory, contact_hessian=self.CONTACT_HESSIAN,
                  two_grid=self.TWO_GRID, additive_weight=self.ADDITIVE_WEIGHT,
-                 coarse_contacts=self.COARSE_CONTACTS,
+                 coarse_contacts=self.COARSE_CONTACTS, block_angles=self.BLOCK_ANGLES,
                  explicit_below=self.explicit_below,
                  preconditioner=self.preconditioner, predictor=self.predictor)
         return d
@@ -835,13 +835,15 @@ class ImplicitDynamics(_Scheme):
     #: whether the contact block holds the Gauss-Newton Hessians of the gel's
     #: bond angles among its spheres (bonds always).  The angles couple second
     #: neighbours, so they make the block denser and its factorisation dearer;
-    #: without them (driver scripts, from pickled states, 80 steps each, the
-    #: two settings side by side on the two cores) a 30 um G-I box at 300 Pa
+    #: without them (driver scripts, the two settings side by side on the two
+    #: cores; from pickled states, 80 steps each) a 30 um G-I box at 300 Pa
     #: took 4,002 evaluations in 43.5 s against 3,547 in 54.4 s from 60 cells
     #: and 4,602 in 74.6 s against 4,366 in 116.2 s from 100 cells; a 30 um
     #: G-II box at 30 kPa from 90 cells 2,004 in 29.8 s against 1,979 in
-    #: 34.7 s; the 16 um G-I box at 100 kPa to 12 cells, seeds 0 and 1,
-    #: 11,432 / 13,925 evaluations against 16,406 / 11,935 (the paths differ)
+    #: 34.7 s; and grown from one cell to 12 on the 16 um G-I box at 100 kPa,
+    #: seeds 0 and 1, 11,432 / 13,925 evaluations in 51.2 / 53.8 s against
+    #: 16,406 / 11,935 in 73.1 / 49.4 s (the paths differ).  More evaluations
+    #: in all three pickled cases, each one cheaper
     BLOCK_ANGLES = False
     #: the contacts' part of the contact block: ``"exact"``, the positive
     #: semi-definite part of each contact's exact Hessian

@@ -146,6 +146,7 @@ def main(argv=None):
         gel_extent_um=a.gel_extent, E_gel_Pa=a.E_gel, seed=a.seed, cells=a.cells,
         threads=os.environ.get("NUMBA_NUM_THREADS", "all"), grow_s=grow_s,
         two_grid=ImplicitDynamics.TWO_GRID, coarse_contacts=ImplicitDynamics.COARSE_CONTACTS,
+        block_angles=ImplicitDynamics.BLOCK_ANGLES,
         blas_threads=os.environ.get("OPENBLAS_NUM_THREADS", "default"), additive_weight=ImplicitDynamics.ADDITIVE_WEIGHT,
         spectrum=spectrum, runs=runs), indent=1))
     print(f"\nwritten {out}")

@@ -256,11 +256,13 @@ def test_compiled_gauss_newton_entries_match_the_numpy_reference(bonds, angles):
 
 def test_spd_lu_is_backward_stable_on_a_badly_scaled_spd_matrix():
     """The symmetric-mode factorisation (diagonal pivots, one ordering of
-    rows and columns) of a sparse SPD matrix whose rows span eight decades,
-    like the contact block's friction and contact stiffnesses, solves to a
-    componentwise backward error ``max |A x - b| / (|A| |x| + |b|)`` of a
-    few ulps (measured 2.1e-16; SuperLU's default partial pivoting gave
-    1.1e-13 here), and to the forward error its condition number allows."""
+    rows and columns) of a sparse SPD matrix ``D B B^T D`` with ``D``
+    spanning eight decades, like the contact block's friction and contact
+    stiffnesses side by side, solves to a componentwise backward error
+    ``max |A x - b| / (|A| |x| + |b|)`` of a few ulps (measured 2.1e-16;
+    SuperLU's default, COLAMD with partial pivoting, gave 1.1e-13 here); and
+    on a well-conditioned one (condition number 218) to the forward error
+    that its condition number allows."""
     import scipy.sparse as sp
     from asefilm import gelsolve
     rng = np.random.default_rng(4)
@@ -272,10 +274,9 @@ def test_spd_lu_is_backward_stable_on_a_badly_scaled_spd_matrix():
     x = gelsolve.spd_lu(A).solve(b)
     backward = np.abs(A @ x - b) / (abs(A) @ np.abs(x) + np.abs(b))
     assert backward.max() < 1e-14
-    D1 = sp.diags(10.0 ** rng.uniform(-1, 1, n))  # moderately conditioned
-    A1 = (D1 @ B @ B.T @ D1).tocsc()
+    A1 = (B @ B.T + 0.1 * sp.identity(n)).tocsc()
     want = np.linalg.solve(A1.toarray(), b)
     cond = np.linalg.cond(A1.toarray())
-    assert cond < 1e12
+    assert cond < 1e3
     np.testing.assert_allclose(gelsolve.spd_lu(A1).solve(b), want, rtol=0,
                                atol=10 * cond * np.finfo(float).eps * np.abs(want).max())
