@@ -125,9 +125,9 @@ def spd_lu(A):
     on the implicit solve's matrices of a 30 um G-I box in a 300 Pa gel at
     100 cells: the contact block (2,943 unknowns, 319,671 entries, with the
     gel's bond angles in it, see ``ImplicitDynamics.BLOCK_ANGLES``) 209 ms
-    against 442 ms and 2.4
-    against 3.3 million entries in the factors; the coarse operator (1,110
-    unknowns, 210,222 entries) 31.5 against 59.8 ms; each solve 1.4x faster.
+    against 442 ms and 2.4 against 3.3 million entries in the factors; the
+    coarse operator (1,110 unknowns, 210,222 entries) 31.5 against 59.8 ms;
+    each solve 1.4x faster.
     """
     import scipy.sparse.linalg as spla
     return spla.splu(A.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,

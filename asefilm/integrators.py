@@ -887,13 +887,13 @@ class ImplicitDynamics(_Scheme):
         (:meth:`BiofilmCalculator.contact_hessians`, with
         :attr:`CONTACT_HESSIAN` = ``"exact"``, the default; ``"gauss-newton"``:
         ``k J J^T`` alone, :meth:`BiofilmCalculator.contact_jacobians`), and
-        the Gauss-Newton Hessian of each gel
-        bond (``k_r n n^T``) and, with :attr:`BLOCK_ANGLES`, bond angle
-        (``k_zeta grad(zeta) grad(zeta)^T``) with a member in the set (terms reaching outside it enter with the
+        the Gauss-Newton Hessian of each gel bond (``k_r n n^T``) and, with
+        :attr:`BLOCK_ANGLES`, bond angle (``k_zeta grad(zeta) grad(zeta)^T``)
+        with a member in the set (terms reaching outside it enter with the
         outside fixed), and the exact 6x6 Hessian block of each cell's
         substrate energy (central differences, negative eigenvalues flipped).
-        That matrix is factorised (:func:`~asefilm.gelsolve.spd_lu`) once per solve; every other
-        unknown keeps the Jacobi scaling (the identity in the scaled
+        That matrix is factorised (:func:`~asefilm.gelsolve.spd_lu`) once per
+        solve; every other unknown keeps the Jacobi scaling (the identity in the scaled
         variables).  Returns ``precond(d)``, which applies ``s P^-1 s`` in
         the solve's scaled variables ``y = s q``, or None without cells.
 
