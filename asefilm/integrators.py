@@ -893,8 +893,8 @@ class ImplicitDynamics(_Scheme):
         outside fixed), and the exact 6x6 Hessian block of each cell's
         substrate energy (central differences, negative eigenvalues flipped).
         That matrix is factorised (:func:`~asefilm.gelsolve.spd_lu`) once per
-        solve; every other unknown keeps the Jacobi scaling (the identity in the scaled
-        variables).  Returns ``precond(d)``, which applies ``s P^-1 s`` in
+        solve; every other unknown keeps the Jacobi scaling (the identity in
+        the scaled variables).  Returns ``precond(d)``, which applies ``s P^-1 s`` in
         the solve's scaled variables ``y = s q``, or None without cells.
 
         This captures the collective stiffness of cells squeezed against each

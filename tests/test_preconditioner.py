@@ -210,8 +210,8 @@ def dense_preconditioner(dyn, sysd, s, dt):
     solve's unknowns, densely: on the cells and the gel spheres touching
     them ``Z/dt`` + each contact's block (its exact Hessian's positive part,
     or ``k J J^T`` with ``CONTACT_HESSIAN = "gauss-newton"``) + ``k J J^T``
-    over gel bonds (and angles, with ``BLOCK_ANGLES``) with a member among them (+ the substrate
-    blocks); ``s^2`` on every other unknown."""
+    over gel bonds (and angles, with ``BLOCK_ANGLES``) with a member among
+    them (+ the substrate blocks); ``s^2`` on every other unknown."""
     assert dyn.GEL_LAYERS == 0  # the block below: cells and the spheres they touch
     atoms = dyn.atoms
     Pm = np.diag(s**2)
@@ -285,19 +285,26 @@ def grown(scene, ncells, **kw):
     return atoms, dyn
 
 
+@pytest.fixture(scope="module")
+def grown3():
+    """Each scene grown to 3 cells once (:func:`grown`), for the
+    parametrised test below (which draws noise and builds matrices, and
+    moves nothing)."""
+    return {"embedded": grown(scenes.embedded, 3, gel_extent=10.0),
+            "sandwiched": grown(scenes.sandwiched, 3, gel_extent=(10.0, 10.0, 6.0), E_gel=300.0)}
+
+
 @pytest.mark.parametrize("angles", [False, True])
 @pytest.mark.parametrize("contacts", ["exact", "gauss-newton"])
 @pytest.mark.parametrize("scene", ["embedded", "sandwiched"])
-def test_preconditioner_applies_the_exact_inverse(scene, contacts, angles, monkeypatch):
+def test_preconditioner_applies_the_exact_inverse(scene, contacts, angles, monkeypatch, grown3):
     """In scaled variables ``y = s q`` the preconditioner is
     ``d -> s P^-1 (s d)`` for the matrix ``P`` above (the identity in ``y``
     on the unknowns outside the block), with either contact Hessian, with
     and without the gel's bond angles in the block."""
     monkeypatch.setattr(ImplicitDynamics, "CONTACT_HESSIAN", contacts)
     monkeypatch.setattr(ImplicitDynamics, "BLOCK_ANGLES", angles)
-    kw = dict(gel_extent=10.0) if scene == "embedded" else dict(gel_extent=(10.0, 10.0, 6.0),
-                                                                  E_gel=300.0)
-    atoms, dyn = grown(getattr(scenes, scene), 3, **kw)
+    atoms, dyn = grown3[scene]
     dt = dyn.dt
     xf, xm = dyn._noise()
     sysd = dyn._system(dt, xf, xm)
