@@ -458,7 +458,16 @@ class ImplicitDynamics(_Scheme):
     ``min_timestep`` the run stops with :class:`ImplicitSolveError`.
     After a step shorter than ``timestep`` the next is twice as long, four
     times when it was taken at the first try and moved no point more than
-    ``max_displacement/8`` (the climb back after a fast rearrangement).  A
+    ``max_displacement/8`` (the climb back after a fast rearrangement), but
+    never more than the step that would move the fastest point
+    ``GROW_TARGET max_displacement`` (0.6) at the speeds of the step just
+    taken (never less than that step): a try that would move it too far
+    costs a solve and is halved (the soft G-I example's state at 100 cells,
+    240 s of growth: 1,649 steps and 3,230 evaluations against 1,636 steps and
+    4,602 for 286 s, 0.229 against 0.269 s of wall time per second of
+    growth; a 16 um G-I box in a 100 kPa gel from one cell to 12, seeds 0
+    and 1: 50.5 and 54.6 s against 51.6 and 60.3 s; a 30 kPa G-II state at
+    90 cells, 300 s: 1,709 against 1,738 evaluations).  A
     step across a division (:meth:`~asefilm.growth.Growth.time_to_division`)
     ends just short of it, and the division's own step starts at twice the
     step that the last division's took, instead of halving down to it from
@@ -687,13 +696,20 @@ class ImplicitDynamics(_Scheme):
         self.nexplicit = 0
         self._explicit = False
 
+    def __getstate__(self):
+        # the gel operator holds SuperLU factorisations, which do not pickle:
+        # it is rebuilt on the next solve
+        state = dict(self.__dict__)
+        state["_gelop"] = None
+        return state
+
     def todict(self):
         d = super().todict()
         d.update(type="implicit-dynamics", ftol=self.ftol, maxiter=self.maxiter,
                  memory=self.memory, contact_hessian=self.CONTACT_HESSIAN,
                  two_grid=self.TWO_GRID, additive_weight=self.ADDITIVE_WEIGHT,
                  coarse_contacts=self.COARSE_CONTACTS, block_angles=self.BLOCK_ANGLES,
-                 explicit_below=self.explicit_below,
+                 explicit_below=self.explicit_below, grow_target=self.GROW_TARGET,
                  preconditioner=self.preconditioner, predictor=self.predictor)
         return d
 
@@ -1260,10 +1276,22 @@ class ImplicitDynamics(_Scheme):
             self.nnonsmooth += 1
         return y / s, res, res <= self.ftol or stalled, sysd
 
+    #: the step after a short one aims at moving no point more than this
+    #: fraction of ``max_displacement`` (:meth:`_grow_factor`; None: no aim)
+    GROW_TARGET = 0.6
+
     def _grow_factor(self, halved, dmax):
         """The next step over this one: 2, or 4 when this one was taken at
-        the first try and moved no point more than ``max_displacement/8``."""
-        return 4.0 if not halved and dmax <= 0.125 * self.max_displacement else 2.0
+        the first try and moved no point more than ``max_displacement/8``,
+        but at most ``GROW_TARGET max_displacement/dmax`` and at least 1: the
+        step that would move the fastest point ``GROW_TARGET
+        max_displacement`` at this step's speeds, instead of a try that moves
+        it too far and is halved."""
+        md = self.max_displacement
+        g = 4.0 if not halved and dmax <= 0.125 * md else 2.0
+        if self.GROW_TARGET is None or not dmax > 0:
+            return g
+        return float(min(g, max(1.0, self.GROW_TARGET * md / dmax)))
 
     def _time_to_division(self, after=-1.0):
         """Growth time until the next division later than ``after`` (inf:

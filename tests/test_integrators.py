@@ -438,6 +438,10 @@ def test_implicit_steps_meet_divisions_at_their_start_and_grow_back():
         if (a["dt"] < T and not (a["births"] or b["births"] or b["cut"])
                 and not (a["cut"] and a["first_try"]) and b["asked"] < T):
             assert b["asked"] <= 4.0 * a["dt"] * (1 + 1e-12)
+            # aimed at moving no point more than GROW_TARGET md (the move of
+            # a point measured here is at most the solve's bound on it)
+            cap = max(1.0, dyn.GROW_TARGET * md / max(a["move"], 1e-300))
+            assert b["asked"] <= cap * a["dt"] * (1 + 1e-9)
             if b["asked"] > 2.0 * a["dt"] * (1 + 1e-9):
                 assert b["asked"] == pytest.approx(4.0 * a["dt"], rel=1e-12)
                 assert a["first_try"] and a["move"] <= md / 8 * (1 + 1e-6)
@@ -453,6 +457,23 @@ def test_implicit_step_grows_back_4x_after_short_steps_that_barely_move():
         dyn.run(1)
         taken.append(dyn.last_dt)
     assert taken == [1.0, 4.0, 16.0, 64.0, 256.0, 600.0, 600.0]
+
+
+def test_grow_factor_aims_at_a_fraction_of_max_displacement():
+    atoms = make_cells([(0.0, 0.0, 0.0)], [(1, 0, 0)], [2.0], P)
+    atoms.calc = BiofilmCalculator(P)
+    dyn = ImplicitDynamics(atoms, 600.0, growth=False, noise=False, max_displacement=0.4)
+    assert dyn.GROW_TARGET == 0.6
+    g = dyn._grow_factor
+    assert g(False, 0.01) == 4.0  # barely moved: 4x (0.6 * 0.4 / 0.01 = 24)
+    assert g(True, 0.01) == 2.0  # halved: 2x
+    assert g(False, 0.1) == 2.0  # 0.24 / 0.1 = 2.4, above 2
+    assert g(False, 0.16) == pytest.approx(1.5, rel=1e-12)  # 0.24 / 0.16
+    assert g(True, 0.39) == 1.0  # never shorter than the step just taken
+    assert g(False, 0.0) == 4.0
+    dyn.GROW_TARGET = None
+    assert g(False, 0.16) == 2.0 and g(False, 0.04) == 4.0
+    assert ImplicitDynamics(atoms, 600.0).todict()["grow_target"] == 0.6
 
 
 def test_lbfgs_backtracks_by_the_quadratic_model():

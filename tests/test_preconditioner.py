@@ -371,8 +371,12 @@ def test_contact_and_diagonal_preconditioners_reach_the_same_steps(scene):
         dyn = ImplicitDynamics(atoms, 30.0, seed=3, ftol=1e-3, growth_speedup=1e3,
                                preconditioner=pc)
         dyn.run_until(n_cells=3)
-        out[pc] = (atoms.positions.copy(), dyn.nevaluations, dyn.get_time())
-    assert out["contacts"][2] == out["diagonal"][2]
+        out[pc] = (atoms.positions.copy(), dyn.nevaluations, dyn.get_time(), dyn.nsteps)
+    assert out["contacts"][3] == out["diagonal"][3]
+    # the steps after a short one are sized by the largest move
+    # (GROW_TARGET max_displacement / dmax): two converged states differ by
+    # ~1e-5 um (below), moves are ~0.1 um, so such a step differs by ~1e-4
+    np.testing.assert_allclose(out["contacts"][2], out["diagonal"][2], rtol=1e-4)
     # both solve each step to residual 1e-3 pN; contact stiffness >= 100 pN/um
     # bounds the difference of the converged states by ~1e-5 um per step,
     # accumulated over ~100 steps
