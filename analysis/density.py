@@ -2,7 +2,7 @@
 import numpy as np
 
 from . import _core
-from .base import CellAnalysis, CylindricalBins, _Binned, safe_divide
+from .base import CellAnalysis, CylindricalBins, _Binned
 
 SOURCES = ("auto", "angular_velocity", "director")
 

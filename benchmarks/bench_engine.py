@@ -65,7 +65,6 @@ def dense_colony(n, seed=0, shuffle=False):
 
 def measure(n, steps, repeats, shuffle=False):
     """One point, run in a child process; prints a JSON line."""
-    import numpy as np
     from asefilm import OverdampedDynamics, _numba
     from asefilm.kernels.cellcell import cellcell_forces
     from asefilm.kernels.neighbors import build_half_list, chunk_bounds

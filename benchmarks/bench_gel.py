@@ -13,8 +13,6 @@ import json
 import pathlib
 import time
 
-import numpy as np
-
 from asefilm import _numba
 from asefilm.calibration import cavity_test, measure_modulus
 from asefilm.gel import GelParameters, prepare_gel

@@ -41,7 +41,6 @@ def best(fn, repeats):
 
 
 def child(scene, G, repeats):
-    import numpy as np
     from asefilm import BiofilmCalculator, OverdampedDynamics, scenes
     from asefilm.gel import GelParameters
     gp = GelParameters()
@@ -77,7 +76,6 @@ def child(scene, G, repeats):
         calc.calculate(atoms, ["forces"], ["positions"])
     row["all_ms"] = best(ev_all, repeats) * 1e3
     from asefilm.kernels.cellgel import build_cross_list
-    cells = atoms.arrays["species"] == 0
     G = calc.gel.n_particles
     x = atoms.positions[G:].copy()
     u = atoms.arrays["director"][G:].copy()

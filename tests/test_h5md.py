@@ -5,7 +5,6 @@ import pickle
 import re
 import subprocess
 import sys
-import textwrap
 from types import SimpleNamespace
 
 import h5py
