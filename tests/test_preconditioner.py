@@ -458,3 +458,20 @@ def test_calculator_contact_hessians_are_the_kernels_pair_by_pair():
                                     P.E0, P.Ec, P.Rc, P.gamma_cg, np.array([0, 1]),
                                     np.array([0]), 1e-6)
         np.testing.assert_array_equal(Hp[0], H)
+
+
+def test_implicit_dynamics_pickles_without_its_factorisations():
+    import pickle
+    atoms = scenes.embedded(seed=2, gel_extent=10.0, far_field=0.05)
+    dyn = ImplicitDynamics(atoms, 30.0, seed=2, ftol=1e-3, growth_speedup=1e3, noise=False)
+    dyn.run(3)
+    assert dyn._gelop is not None  # SuperLU objects, which do not pickle
+    copy = pickle.loads(pickle.dumps(dyn))
+    assert copy._gelop is None and dyn._gelop is not None
+    dyn.run(2)
+    copy.run(2)  # rebuilds the gel operator
+    assert copy.get_time() == dyn.get_time()
+    # both solve to 1e-3 pN against contact stiffnesses >= 100 pN/um: the
+    # states agree to ~1e-5 um per step (the rebuilt preconditioner changes
+    # the iterates, not the solution)
+    np.testing.assert_allclose(copy.atoms.positions, dyn.atoms.positions, atol=1e-4)
