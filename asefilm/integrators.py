@@ -463,11 +463,13 @@ class ImplicitDynamics(_Scheme):
     ``GROW_TARGET max_displacement`` (0.6) at the speeds of the step just
     taken (never less than that step): a try that would move it too far
     costs a solve and is halved (the soft G-I example's state at 100 cells,
-    240 s of growth: 1,649 steps and 3,230 evaluations against 1,636 steps and
-    4,602 for 286 s, 0.229 against 0.269 s of wall time per second of
+    80 steps: 3,291 evaluations in 55.2 s for 241 s of growth against 4,602
+    in 77.0 s for 287 s, 0.229 against 0.269 s of wall time per second of
     growth; a 16 um G-I box in a 100 kPa gel from one cell to 12, seeds 0
-    and 1: 50.5 and 54.6 s against 51.6 and 60.3 s; a 30 kPa G-II state at
-    90 cells, 300 s: 1,709 against 1,738 evaluations).  A
+    and 1: 50.5 and 54.6 s against 51.6 and 60.3 s; the same box at 30 kPa
+    to 16 cells 90.7 and 61.9 s against 70.3 and 66.3 s, either way with
+    the seed; a 30 kPa G-II state at 90 cells, 300 s: 1,709 against 1,738
+    evaluations; README "Aiming the climb back").  A
     step across a division (:meth:`~asefilm.growth.Growth.time_to_division`)
     ends just short of it, and the division's own step starts at twice the
     step that the last division's took, instead of halving down to it from
