@@ -112,7 +112,6 @@ def main(argv=None):
                                  lambda_min=lo, lambda_max=hi))
             cond = hi / lo if lo > 0 else float("inf")
             print(f"{dt:7.3g} {var:>14s} {lo:11.4g} {hi:11.4g} {cond:9.3g}")
-    dyn._gelop = None  # holds factorisations, which do not pickle
     state = pickle.dumps(dyn)
     runs = []
     print(f"\n{'preconditioner':>14s} {'cells':>9s} {'evaluations':>12s} {'steps':>7s} "
