@@ -7,7 +7,7 @@ from ase.calculators.calculator import Calculator, all_changes
 from . import _numba
 from .agents import CELL, GEL, cell_volumes, validate_agents
 from .kernels.cellcell import cellcell_forces
-from .kernels.integrate import differs, first_invalid, sync_validated
+from .kernels.integrate import differs, first_invalid, scatter_add_rows, sync_validated
 from .kernels.neighbors import (build_half_list, chunk_bounds, max_endpoint_displacement,
                                 max_point_displacement)
 from .parameters import Parameters
@@ -312,14 +312,27 @@ class BiofilmCalculator(Calculator):
         terms = self.terms
 
         def add(sl, e, f, t=None, w=None, k=None):
-            E[sl] += e
-            F[sl] += f
+            if isinstance(sl, slice):
+                E[sl] += e
+                F[sl] += f
+                if t is not None:
+                    T[sl] += t
+                if k is not None:
+                    K[sl] += k
+                if want_virial and w is not None:
+                    W[sl] += w
+                return
+            # an index array (distinct indices): a loop, not numpy's
+            # gather-add-scatter through temporaries (scatter_add_rows)
+            sl = np.flatnonzero(sl) if sl.dtype == bool else sl.astype(np.int64, copy=False)
+            scatter_add_rows(sl, E.reshape(n, 1), np.reshape(e, (-1, 1)))
+            scatter_add_rows(sl, F, f)
             if t is not None:
-                T[sl] += t
+                scatter_add_rows(sl, T, t)
             if k is not None:
-                K[sl] += k
+                scatter_add_rows(sl, K.reshape(n, 1), np.reshape(k, (-1, 1)))
             if want_virial and w is not None:
-                W[sl] += w
+                scatter_add_rows(sl, W.reshape(n, 9), np.reshape(w, (-1, 9)))
 
         if "cell_cell" in terms and nc:
             nl = self._neighbors(x, u, h, r, structural)

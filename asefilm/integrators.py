@@ -894,6 +894,10 @@ class ImplicitDynamics(_Scheme):
     COARSE_CONTACTS = "stiffness"
     #: a division due within this fraction of ``timestep`` is at a step's start
     DIVISION_AT_START = 1e-6
+    #: a solve is abandoned as too far (and the step halved) when the full
+    #: quasi-Newton step of this many L-BFGS iterations in a row would move a
+    #: point beyond ``max_displacement`` (:func:`_lbfgs`, ``maxfar``)
+    TOO_FAR_ITERATIONS = 3
 
     def _contact_preconditioner(self, sysd, s, dt):
         """The initial inverse Hessian of the L-BFGS solve near the cells.
@@ -1272,7 +1276,8 @@ class ImplicitDynamics(_Scheme):
                 if out[0] < 0.0:  # Phi(0) = 0; inf when too far
                     y0, start = y1, out
         y, res, nit, stalled = _lbfgs(fun, y0, self.ftol, self.maxiter, m=self.memory,
-                                      fnoise=fnoise, start=start, precond=precond)
+                                      fnoise=fnoise, start=start, precond=precond,
+                                      maxfar=self.TOO_FAR_ITERATIONS)
         self.niterations += nit
         if stalled and res > self.ftol:
             self.nnonsmooth += 1
@@ -1281,6 +1286,9 @@ class ImplicitDynamics(_Scheme):
     #: the step after a short one aims at moving no point more than this
     #: fraction of ``max_displacement`` (:meth:`_grow_factor`; None: no aim)
     GROW_TARGET = 0.6
+    #: the largest growth of the step after one taken at the first try that
+    #: moved no point more than ``max_displacement/8`` (:meth:`_grow_factor`)
+    GROW_MAX = 4.0
 
     def _grow_factor(self, halved, dmax):
         """The next step over this one: 2, or 4 when this one was taken at
@@ -1290,7 +1298,7 @@ class ImplicitDynamics(_Scheme):
         max_displacement`` at this step's speeds, instead of a try that moves
         it too far and is halved."""
         md = self.max_displacement
-        g = 4.0 if not halved and dmax <= 0.125 * md else 2.0
+        g = self.GROW_MAX if not halved and dmax <= 0.125 * md else 2.0
         if self.GROW_TARGET is None or not dmax > 0:
             return g
         return float(min(g, max(1.0, self.GROW_TARGET * md / dmax)))

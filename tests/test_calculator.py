@@ -447,3 +447,26 @@ def test_properties_without_atoms_are_those_of_the_last_state():
     ref.calc = BiofilmCalculator(P)
     np.testing.assert_allclose(s, ref.get_stress(), rtol=1e-13, atol=1e-15)
     assert calc.get_potential_energy() == E
+
+
+def test_scatter_add_rows_is_numpys_indexed_add():
+    """The calculator's scatter of a term's per-agent results: with distinct
+    indices exactly numpy's A[idx] += a; a repeated index adds every row
+    (numpy.add.at), where fancy indexing would keep only one."""
+    from asefilm.kernels.integrate import scatter_add_rows
+    rng = np.random.default_rng(3)
+    A = rng.standard_normal((50, 3))
+    a = rng.standard_normal((20, 3))
+    idx = rng.choice(50, 20, replace=False)
+    ref = A.copy()
+    ref[idx] += a
+    out = A.copy()
+    scatter_add_rows(idx, out, a)
+    assert np.array_equal(out, ref)  # one addition per element: bitwise equal
+    rep = np.array([4, 7, 4, 4, 0])
+    ref = A.copy()
+    np.add.at(ref, rep, a[:5])
+    out = A.copy()
+    scatter_add_rows(rep, out, a[:5])
+    np.testing.assert_allclose(out, ref, rtol=1e-15, atol=1e-15)
+    assert not np.allclose(out[4], A[4] + a[2])  # all three rows of index 4 added

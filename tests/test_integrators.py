@@ -515,3 +515,34 @@ def test_left_jacobian_transpose_is_the_closed_form_matrix():
         K = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
         ref = (np.eye(3) - b * K + c * K @ K) @ mm
         np.testing.assert_allclose(g, ref, rtol=0, atol=1e-14 * max(1.0, a * a) * np.abs(mm).max())
+
+
+def test_lbfgs_leaves_a_domain_whose_minimum_lies_outside_after_maxfar_iterations():
+    """A quadratic with its minimum at 10 in a domain |y| <= 1: every full
+    quasi-Newton step leaves it, and _TooFar comes after exactly ``maxfar``
+    iterations whose first trial fell outside (each iteration then steps
+    inside, one evaluation); the same problem with the minimum inside converges."""
+    from asefilm.integrators import _lbfgs, _TooFar
+    k = np.array([1.0, 4.0, 9.0])
+
+    def make(centre):
+        calls = []
+
+        def fun(y):
+            if np.abs(y).max() > 1.0:
+                return math.inf, None, math.inf
+            calls.append(y.copy())
+            g = k * (y - centre)
+            return 0.5 * float(np.sum(k * (y - centre) ** 2)), g, float(np.abs(g).max())
+        return fun, calls
+
+    for maxfar in (1, 2, 3):
+        fun, calls = make(np.full(3, 10.0))
+        with pytest.raises(_TooFar):
+            _lbfgs(fun, np.zeros(3), 1e-8, 100, maxfar=maxfar)
+        # the start, then one accepted (shortened) point per iteration before the last
+        assert len(calls) == maxfar
+    fun, calls = make(np.array([0.5, -0.25, 0.1]))
+    y, res, nit, stalled = _lbfgs(fun, np.zeros(3), 1e-10, 100, maxfar=1)
+    assert res <= 1e-10 and not stalled
+    np.testing.assert_allclose(y, [0.5, -0.25, 0.1], atol=1e-10)

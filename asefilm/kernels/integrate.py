@@ -240,3 +240,20 @@ def two_loop(S, Y, rho, head, count, g, d, alphas):
         for i in range(n):
             d[i] *= gamma
     second_loop(S, Y, rho, head, count, d, alphas)
+
+
+@njit(**JIT)
+def scatter_add_rows(idx, A, a):
+    """In place ``A[idx[k], :] += a[k, :]`` for every ``k`` (2-D ``A``, ``a``).
+
+    With distinct indices this is numpy's ``A[idx] += a`` element for
+    element (one addition each), at the cost of a loop: numpy's fancy
+    indexing gathers, adds and scatters through temporaries, 0.35 ms for the
+    4,000 moving gel spheres of a 30 um G-I box against a few microseconds.
+    A repeated index adds every one of its rows (``numpy.add.at``).
+    """
+    m = A.shape[1]
+    for k in range(idx.shape[0]):
+        i = idx[k]
+        for c in range(m):
+            A[i, c] += a[k, c]
