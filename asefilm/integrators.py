@@ -712,6 +712,7 @@ class ImplicitDynamics(_Scheme):
                  two_grid=self.TWO_GRID, additive_weight=self.ADDITIVE_WEIGHT,
                  coarse_contacts=self.COARSE_CONTACTS, block_angles=self.BLOCK_ANGLES,
                  explicit_below=self.explicit_below, grow_target=self.GROW_TARGET,
+                 grow_max=self.GROW_MAX, too_far_iterations=self.TOO_FAR_ITERATIONS,
                  preconditioner=self.preconditioner, predictor=self.predictor)
         return d
 

@@ -471,9 +471,15 @@ def test_grow_factor_aims_at_a_fraction_of_max_displacement():
     assert g(False, 0.16) == pytest.approx(1.5, rel=1e-12)  # 0.24 / 0.16
     assert g(True, 0.39) == 1.0  # never shorter than the step just taken
     assert g(False, 0.0) == 4.0
+    dyn.GROW_MAX = 16.0  # a larger climb, still capped by the aim
+    assert g(False, 0.01) == pytest.approx(16.0) and g(False, 0.04) == pytest.approx(6.0)
+    assert g(True, 0.01) == 2.0
+    dyn.GROW_MAX = 4.0
     dyn.GROW_TARGET = None
     assert g(False, 0.16) == 2.0 and g(False, 0.04) == 4.0
-    assert ImplicitDynamics(atoms, 600.0).todict()["grow_target"] == 0.6
+    d = ImplicitDynamics(atoms, 600.0).todict()
+    assert d["grow_target"] == 0.6 and d["grow_max"] == 4.0
+    assert d["too_far_iterations"] == ImplicitDynamics.TOO_FAR_ITERATIONS
 
 
 def test_lbfgs_backtracks_by_the_quadratic_model():
