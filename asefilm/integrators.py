@@ -897,7 +897,11 @@ class ImplicitDynamics(_Scheme):
     DIVISION_AT_START = 1e-6
     #: a solve is abandoned as too far (and the step halved) when the full
     #: quasi-Newton step of this many L-BFGS iterations in a row would move a
-    #: point beyond ``max_displacement`` (:func:`_lbfgs`, ``maxfar``)
+    #: point beyond ``max_displacement`` (:func:`_lbfgs`, ``maxfar``).  1
+    #: saved 1-21 % of the evaluations from four states of the stiff G-I
+    #: example but took 11-17 % more tries, each factorising its blocks, and
+    #: more wall time from three of them (README "Where a stiff gel's time
+    #: goes")
     TOO_FAR_ITERATIONS = 3
 
     def _contact_preconditioner(self, sysd, s, dt):
@@ -1288,7 +1292,9 @@ class ImplicitDynamics(_Scheme):
     #: fraction of ``max_displacement`` (:meth:`_grow_factor`; None: no aim)
     GROW_TARGET = 0.6
     #: the largest growth of the step after one taken at the first try that
-    #: moved no point more than ``max_displacement/8`` (:meth:`_grow_factor`)
+    #: moved no point more than ``max_displacement/8`` (:meth:`_grow_factor`;
+    #: 16 was not told apart from 4 on the stiff G-I example's 20-cell state,
+    #: README "Where a stiff gel's time goes")
     GROW_MAX = 4.0
 
     def _grow_factor(self, halved, dmax):
