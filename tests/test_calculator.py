@@ -470,3 +470,27 @@ def test_scatter_add_rows_is_numpys_indexed_add():
     scatter_add_rows(rep, out, a[:5])
     np.testing.assert_allclose(out, ref, rtol=1e-15, atol=1e-15)
     assert not np.allclose(out[4], A[4] + a[2])  # all three rows of index 4 added
+
+
+def test_differs_is_not_array_equal():
+    """The calculator's compiled state comparison against numpy's: any
+    element (in any block of its blocked loop), NaN differing from itself,
+    -0.0 equal to 0.0, every dtype it takes."""
+    from asefilm.kernels.integrate import differs
+    rng = np.random.default_rng(5)
+    for n in (0, 1, 511, 512, 513, 5000):
+        a = rng.standard_normal(n)
+        assert not differs(a, a.copy())
+        for k in {0, n // 2, n - 1} if n else ():
+            b = a.copy()
+            b[k] = np.nextafter(b[k], np.inf)  # one ulp, in the first, a middle or the last block
+            assert differs(a, b) and not np.array_equal(a, b)
+    z = np.array([0.0, np.nan])
+    assert differs(z, z.copy()) == (not np.array_equal(z, z.copy()))
+    assert not differs(np.array([0.0]), np.array([-0.0]))
+    for dt in (np.int8, np.int64, np.bool_, np.float32):
+        a = np.zeros(1500, dt)
+        b = a.copy()
+        assert not differs(a, b)
+        b[1200] = 1
+        assert differs(a, b)

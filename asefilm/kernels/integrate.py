@@ -94,10 +94,21 @@ def first_invalid(x, u, L, is_cell):
 @njit(**JIT)
 def differs(a, b):
     """Whether two 1-D arrays of one length differ in any element (exactly,
-    a NaN differing from everything, as ``not numpy.array_equal``); stops at
-    the first difference."""
-    for i in range(a.shape[0]):
-        if not a[i] == b[i]:
+    a NaN differing from everything, as ``not numpy.array_equal``).
+
+    Compared in blocks of 512 elements without a branch inside a block, so
+    that the compiler vectorises the comparison; stops after the first block
+    with a difference.  An element-wise loop that returned at the first
+    difference took 97 us on 1e5 equal float64 elements and 27 us on 3.5e4
+    int8, against 40 and 2.5 us (a calculator compares six arrays of every
+    agent per evaluation, most of them unchanged).
+    """
+    n = a.shape[0]
+    for s in range(0, n, 512):
+        d = False
+        for i in range(s, min(s + 512, n)):
+            d |= not (a[i] == b[i])
+        if d:
             return True
     return False
 
