@@ -324,7 +324,11 @@ class BiofilmCalculator(Calculator):
                 return
             # an index array (distinct indices): a loop, not numpy's
             # gather-add-scatter through temporaries (scatter_add_rows)
-            sl = np.flatnonzero(sl) if sl.dtype == bool else sl.astype(np.int64, copy=False)
+            # (numba checks no bounds: a term whose rows do not match is an error here)
+            sl = np.asarray(sl, dtype=np.int64)
+            if len(f) != len(sl) or len(e) != len(sl):
+                raise ValueError(f"a term returned {len(e)} energies and {len(f)} forces for "
+                                 f"{len(sl)} agents")
             scatter_add_rows(sl, E.reshape(n, 1), np.reshape(e, (-1, 1)))
             scatter_add_rows(sl, F, f)
             if t is not None:

@@ -1293,7 +1293,8 @@ class ImplicitDynamics(_Scheme):
     GROW_TARGET = 0.6
     #: the largest growth of the step after one taken at the first try that
     #: moved no point more than ``max_displacement/8`` (:meth:`_grow_factor`;
-    #: 16 was not told apart from 4 on the stiff G-I example's 20-cell state,
+    #: 16 was not told apart from 4, within the spread of the paths, on the
+    #: stiff G-I example's 20-cell state,
     #: README "Where a stiff gel's time goes")
     GROW_MAX = 4.0
 

@@ -479,7 +479,26 @@ def test_grow_factor_aims_at_a_fraction_of_max_displacement():
     assert g(False, 0.16) == 2.0 and g(False, 0.04) == 4.0
     d = ImplicitDynamics(atoms, 600.0).todict()
     assert d["grow_target"] == 0.6 and d["grow_max"] == 4.0
-    assert d["too_far_iterations"] == ImplicitDynamics.TOO_FAR_ITERATIONS
+    assert d["too_far_iterations"] == 3
+
+
+def test_too_far_iterations_reaches_the_solve(monkeypatch):
+    """The solve passes ``TOO_FAR_ITERATIONS`` to L-BFGS as its domain exit."""
+    from asefilm import integrators
+    seen = []
+    lbfgs = integrators._lbfgs
+
+    def spy(*args, **kw):
+        seen.append(kw.get("maxfar"))
+        return lbfgs(*args, **kw)
+
+    monkeypatch.setattr(integrators, "_lbfgs", spy)
+    atoms = cluster()
+    dyn = ImplicitDynamics(atoms, 1.0, growth=False, noise=False)
+    dyn.TOO_FAR_ITERATIONS = 1
+    dyn.run(1)
+    assert seen and set(seen) == {1}
+    assert dyn.todict()["too_far_iterations"] == 1
 
 
 def test_lbfgs_backtracks_by_the_quadratic_model():

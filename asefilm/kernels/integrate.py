@@ -260,7 +260,7 @@ def scatter_add_rows(idx, A, a):
     With distinct indices this is numpy's ``A[idx] += a`` element for
     element (one addition each), at the cost of a loop: numpy's fancy
     indexing gathers, adds and scatters through temporaries, 0.35 ms for the
-    4,000 moving gel spheres of a 30 um G-I box against a few microseconds.
+    4,000 moving gel spheres of a 30 um G-I box against 15-25 us per call.
     A repeated index adds every one of its rows (``numpy.add.at``).
     """
     m = A.shape[1]
