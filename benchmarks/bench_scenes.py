@@ -75,6 +75,19 @@ def child(scene, G, repeats):
         calc.reset()
         calc.calculate(atoms, ["forces"], ["positions"])
     row["all_ms"] = best(ev_all, repeats) * 1e3
+    # the scene as the examples run it: the far field held (G-II) or replaced
+    # by springs (G-I) beyond the radius of a 5 % confinement error (the scene
+    # applies it), so that the terms run over the moving gel only
+    af = fn(seed=0, gel_extent=ext, far_field=0.05)
+    cf = af.calc
+    af.get_forces()
+    moving = int((~af.arrays["anchored"]).sum())
+
+    def ev_far():
+        cf.reset()
+        cf.calculate(af, ["forces"], ["positions"])
+    row["far_field_ms"] = best(ev_far, repeats) * 1e3
+    row["far_field_moving"] = moving
     from asefilm.kernels.cellgel import build_cross_list
     G = calc.gel.n_particles
     x = atoms.positions[G:].copy()
@@ -101,6 +114,8 @@ def main(argv=None):
     ap.add_argument("--smoke", action="store_true")
     ap.add_argument("--sizes", type=int, nargs="*", default=None)
     ap.add_argument("--child", nargs=2, default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--out", default=None,
+                    help="results file (default benchmarks/results/scenes[-smoke].json)")
     a = ap.parse_args(argv)
     if a.child:
         G = int(a.child[1])
@@ -120,10 +135,12 @@ def main(argv=None):
             rows.append(r)
             terms = "  ".join(f"{k} {v:.2f}" for k, v in r["terms"].items())
             print(f"{r['scene']:10s} gel {r['gel']:>8d}  prepare {r['prepare_s']:6.1f} s  "
-                  f"all terms {r['all_ms']:8.2f} ms  step {r['step_ms']:8.2f} ms  cross list "
+                  f"all terms {r['all_ms']:8.2f} ms  far field 0.05 {r['far_field_ms']:7.2f} ms "
+                  f"({r['far_field_moving']} moving)  step {r['step_ms']:8.2f} ms  cross list "
                   f"{r['cross_build_ms']:.2f} ms  peak {r['peak_rss_mb']:.0f} MB  [{terms}] ms",
                   flush=True)
-    out = HERE / "results" / ("scenes-smoke.json" if a.smoke else "scenes.json")
+    out = pathlib.Path(a.out) if a.out else \
+        HERE / "results" / ("scenes-smoke.json" if a.smoke else "scenes.json")
     out.parent.mkdir(exist_ok=True)
     out.write_text(json.dumps({"rows": rows, "command": " ".join([sys.executable] + sys.argv)},
                               indent=1))
