@@ -402,9 +402,18 @@ class BiofilmCalculator(Calculator):
                 + _substrate_stiffness(xc, u, h, r, p.Ec))
         if "gel_substrate" in terms and xs is not None and len(xs):
             from .kernels.substrate import gel_substrate_forces
-            e, f, w, touch = gel_substrate_forces(len(xs), xs, rs, p.E1, p.Sigma1, want_virial)
-            dz = np.maximum(rs - xs[:, 2], 0.0)
-            add(gels, e, f, None, w, 3.75 * p.E1 * np.sqrt(rs * dz))
+            # only the spheres that reach the glass (z < R_gel: the kernel's
+            # overlap R_gel - z > 0) have a contact; the rest of the gel, most
+            # of a box, would add zeros
+            near = np.flatnonzero(xs[:, 2] < rs)
+            if len(near):
+                xn = np.ascontiguousarray(xs[near])
+                rn = rs[near]
+                e, f, w, touch = gel_substrate_forces(len(xn), xn, rn, p.E1, p.Sigma1,
+                                                      want_virial)
+                dz = np.maximum(rn - xn[:, 2], 0.0)
+                add(near + gels.start if isinstance(gels, slice) else gels[near], e, f, None,
+                    w, 3.75 * p.E1 * np.sqrt(rn * dz))
         self.results["energies"] = E
         self.results["energy"] = float(E.sum())
         self.results["free_energy"] = self.results["energy"]

@@ -933,3 +933,35 @@ def test_hard_core_bad_input():
         core([0, 0, 0.5], tilt(0.0), 2.0, Rc=R)
     with pytest.raises(ValueError, match="Ec"):
         core([0, 0, 0.5], tilt(0.0), 2.0, Ec=-1.0)
+
+
+def test_calculator_evaluates_gel_substrate_on_the_spheres_that_reach_the_glass():
+    """The calculator runs the gel-substrate kernel on the spheres with z <
+    R_gel only; its energies, forces, stiffness and virial stresses equal the
+    kernel over every sphere of a G-II box (some lifted into contact, some
+    pressed, the rest above the glass), exactly."""
+    from asefilm import BiofilmCalculator, scenes
+    atoms = scenes.sandwiched(seed=2, gel_extent=(10.0, 10.0, 7.0))
+    calc = atoms.calc
+    G = calc.gel.n_particles
+    rng = np.random.default_rng(0)
+    atoms.positions[:G, 2] += rng.uniform(-0.05, 0.05, G)  # overlaps of either sign
+    c = BiofilmCalculator(calc.params, terms=("gel_substrate",), gel=calc.gel)
+    atoms.calc = c
+    F = atoms.get_forces()
+    E = c.get_property("energies", atoms)
+    K = c.get_property("stiffness", atoms)
+    W = c.get_property("stresses", atoms)
+    x = np.ascontiguousarray(atoms.positions[:G])
+    r = np.ascontiguousarray(atoms.arrays["radius"][:G])
+    p = calc.params
+    e, f, w, touch = S.gel_substrate_forces.serial(x, r, p.E1, p.Sigma1, True)
+    assert 0 < touch.sum() < G  # the test has spheres in and out of contact
+    assert np.array_equal(E[:G], e) and np.array_equal(F[:G], f)
+    # the stiffness also holds the gel bonds' estimate, added before the term
+    gk = np.zeros(G) + (0.0 if c._gel_k is None else c._gel_k)
+    assert np.array_equal(K[:G], gk + 3.75 * p.E1 * np.sqrt(r * np.maximum(r - x[:, 2], 0.0)))
+    V = c.agent_volumes(atoms)[:G]
+    from asefilm.calculator import voigt_from_tensor
+    np.testing.assert_array_equal(W[:G], voigt_from_tensor(w) / V[:, None])
+    assert not E[G:].any() and not F[G:].any()
