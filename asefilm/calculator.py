@@ -7,7 +7,8 @@ from ase.calculators.calculator import Calculator, all_changes
 from . import _numba
 from .agents import CELL, GEL, cell_volumes, validate_agents
 from .kernels.cellcell import cellcell_forces
-from .kernels.integrate import differs, first_invalid, scatter_add_rows, sync_validated
+from .kernels.integrate import (differs, first_invalid, rows_differ, scatter_add_rows,
+                                sync_validated)
 from .kernels.neighbors import (build_half_list, chunk_bounds, max_endpoint_displacement,
                                 max_point_displacement)
 from .parameters import Parameters
@@ -542,13 +543,13 @@ class BiofilmCalculator(Calculator):
         c = self.network_parts(anchored)
         if c["empty"]:
             return c["local_net"], None
-        xa = xs[c["idx"]]
         reuse = (c["x"] is not None and c["terms"] == net_terms
-                 and (c["virial"] or not want_virial) and np.array_equal(c["x"], xa))
+                 and (c["virial"] or not want_virial)
+                 and not rows_differ(xs, c["idx"], c["x"]))  # in place: no gather
         if not reuse:
             r = c["frozen"].compute(xs, want_virial=want_virial,
                                     terms=[t[4:] for t in net_terms])
-            c.update(x=xa, terms=list(net_terms), virial=want_virial,
+            c.update(x=xs[c["idx"]], terms=list(net_terms), virial=want_virial,
                      value=(r["energies"], r["forces"], None, r.get("virials")))
         return c["local_net"], c["value"]
 

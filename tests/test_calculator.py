@@ -494,3 +494,33 @@ def test_differs_is_not_array_equal():
         assert not differs(a, b)
         b[1200] = 1
         assert differs(a, b)
+
+
+def test_rows_differ_is_not_array_equal_of_the_gathered_rows():
+    """The anchored-gel check compares x[idx] with a stored copy in place:
+    the same answer as gathering them, for a change in any block of rows,
+    NaN and -0.0 included, and a change outside idx ignored."""
+    from asefilm.kernels.integrate import rows_differ
+    rng = np.random.default_rng(7)
+    x = rng.standard_normal((2000, 3))
+    idx = np.sort(rng.choice(2000, 700, replace=False))
+    ref = x[idx].copy()
+    assert not rows_differ(x, idx, ref)
+    for k in (0, 255, 256, 699):
+        y = x.copy()
+        y[idx[k], k % 3] = np.nextafter(y[idx[k], k % 3], -np.inf)
+        assert rows_differ(y, idx, ref) and not np.array_equal(y[idx], ref)
+    outside = np.setdiff1d(np.arange(2000), idx)[0]
+    y = x.copy()
+    y[outside] += 1.0
+    assert not rows_differ(y, idx, ref)
+    y = x.copy()
+    y[idx[3], 0] = np.nan
+    r2 = y[idx].copy()
+    assert rows_differ(y, idx, r2) == (not np.array_equal(y[idx], r2))  # NaN differs
+    y = x.copy()
+    y[idx[5], 1] = 0.0
+    r3 = y[idx].copy()
+    r3[5, 1] = -0.0
+    assert not rows_differ(y, idx, r3)
+    assert not rows_differ(x, idx[:0], ref[:0])

@@ -268,3 +268,22 @@ def scatter_add_rows(idx, A, a):
         i = idx[k]
         for c in range(m):
             A[i, c] += a[k, c]
+
+
+@njit(**JIT)
+def rows_differ(x, idx, ref):
+    """Whether ``x[idx]`` differs from ``ref`` in any element (exactly, as
+    ``not numpy.array_equal(x[idx], ref)``), without gathering ``x[idx]``:
+    the check that the anchored gel, whose constant terms a calculator
+    caches, has not been moved.  Blocks of 256 rows without a branch."""
+    n = idx.shape[0]
+    m = x.shape[1]
+    for s in range(0, n, 256):
+        d = False
+        for k in range(s, min(s + 256, n)):
+            i = idx[k]
+            for c in range(m):
+                d |= not (x[i, c] == ref[k, c])
+        if d:
+            return True
+    return False
