@@ -326,7 +326,8 @@ class BiofilmCalculator(Calculator):
             # an index array (distinct indices): a loop, not numpy's
             # gather-add-scatter through temporaries (scatter_add_rows)
             # (numba checks no bounds: a term whose rows do not match is an error here)
-            sl = np.asarray(sl, dtype=np.int64)
+            sl = np.asarray(sl)
+            sl = np.flatnonzero(sl) if sl.dtype == bool else sl.astype(np.int64, copy=False)
             if len(f) != len(sl) or len(e) != len(sl):
                 raise ValueError(f"a term returned {len(e)} energies and {len(f)} forces for "
                                  f"{len(sl)} agents")
