@@ -4,8 +4,10 @@ For gel regions of about 1e4, 1e5 and 1e6 particles (``--smoke``: 3e3), builds
 ``scenes.embedded`` and ``scenes.sandwiched``, then times one force evaluation
 of each interaction term alone (a calculator with only that term, on the same
 atoms) and of the whole scene, one full dynamics step, the cell-gel cross-list
-build, the scene preparation, and the peak memory of the process.  Each point
-runs in its own process.
+build, the scene preparation, and the peak memory of the process; then one
+evaluation of the scene built as the examples build it (``far_field=0.05``)
+and its moving agents, after the memory figures.  Each point runs in its own
+process.
 
 Usage::
 
@@ -75,19 +77,6 @@ def child(scene, G, repeats):
         calc.reset()
         calc.calculate(atoms, ["forces"], ["positions"])
     row["all_ms"] = best(ev_all, repeats) * 1e3
-    # the scene as the examples run it: the far field held (G-II) or replaced
-    # by springs (G-I) beyond the radius of a 5 % confinement error (the scene
-    # applies it), so that the terms run over the moving gel only
-    af = fn(seed=0, gel_extent=ext, far_field=0.05)
-    cf = af.calc
-    af.get_forces()
-    moving = int((~af.arrays["anchored"]).sum())
-
-    def ev_far():
-        cf.reset()
-        cf.calculate(af, ["forces"], ["positions"])
-    row["far_field_ms"] = best(ev_far, repeats) * 1e3
-    row["far_field_moving"] = moving
     from asefilm.kernels.cellgel import build_cross_list
     G = calc.gel.n_particles
     x = atoms.positions[G:].copy()
@@ -106,6 +95,20 @@ def child(scene, G, repeats):
     row["step_ms"] = (time.perf_counter() - t0) / steps * 1e3
     row["peak_rss_mb"] = rss_mb()
     row["rss_growth_mb"] = rss_mb() - base
+    # after the memory figures, which are those of the one scene: the scene as
+    # the examples run it, the far field held (G-II) or replaced by springs
+    # (G-I) beyond the radius of a 5 % confinement error (the scene applies
+    # it), so that the terms run over the moving gel only
+    dyn = atoms = calc = None  # the first scene freed
+    af = fn(seed=0, gel_extent=ext, far_field=0.05)
+    cf = af.calc
+    af.get_forces()
+
+    def ev_far():
+        cf.reset()
+        cf.calculate(af, ["forces"], ["positions"])
+    row["far_field_ms"] = best(ev_far, repeats) * 1e3
+    row["far_field_moving"] = int((~af.arrays["anchored"]).sum())
     print("RESULT " + json.dumps(row), flush=True)
 
 
