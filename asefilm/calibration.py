@@ -349,7 +349,9 @@ def far_field_compliance(atoms, boundary, b, a, loads=FAR_FIELD_LOADS):
     """Compliances ``f . u`` of loads on a cavity with the moving gel cut at ``b``.
 
     ``atoms`` is a G-I scene (:func:`asefilm.scenes.embedded`) whose vacated
-    ball of radius ``a`` (um) is centred on the origin.  The gel farther
+    ball of radius ``a`` (um) is centred on the origin, or a G-II scene
+    (:func:`asefilm.scenes.sandwiched`), whose vacated half ball is centred
+    on the origin of the glass.  The gel farther
     than ``b`` is held fixed (``boundary="fixed"``) or replaced by the
     springs of :class:`asefilm.gel.ElasticBoundary` (``"elastic"``), exactly
     as :class:`asefilm.gel.ActiveRegion` does in a run; the linear response
@@ -357,8 +359,14 @@ def far_field_compliance(atoms, boundary, b, a, loads=FAR_FIELD_LOADS):
     :class:`asefilm.gelsolve.GelOperator`, exact at the stress-free state),
     solved by conjugate gradients to 1e-10.  The loads are radial unit
     forces on the spheres within ``a + spacing/2`` weighted by
-    :data:`FAR_FIELD_LOADS`, net force removed.  Resets the scene's anchored
-    mask and boundary first.  Returns ``(compliances (len(loads),), moving spheres)``.
+    :data:`FAR_FIELD_LOADS`, net force removed.  On the glass (G-II) the
+    spheres of the bottom layer (centres within ``spacing/4`` of touching)
+    also carry the glass's normal stiffness at the adhesive equilibrium,
+    ``(15/4) E1 R_gel^(1/2) delta*^(1/2)`` with ``(5/2) E1 R_gel^(1/2)
+    delta*^(3/2) = pi Sigma1 R_gel`` (the gel slides freely along the
+    glass), and only the net lateral force is removed (the glass bears the
+    normal one).  Resets the scene's anchored mask and boundary first.
+    Returns ``(compliances (len(loads),), moving spheres)``.
     """
     import scipy.sparse as sp
     import scipy.sparse.linalg as spla
@@ -379,9 +387,19 @@ def far_field_compliance(atoms, boundary, b, a, loads=FAR_FIELD_LOADS):
                      angles=True, springs=None if gb is None else (gb.index, gb.k))
     # a tiny drag removes the zero modes of spheres left without bonds at the cut
     K = (op.G + 1e-9 * op.G.diagonal().mean() * sp.identity(op.G.shape[0])).tocsr()
+    x = atoms.positions[moving]
+    glass = "gel_substrate" in getattr(calc, "terms", ())
+    if glass:
+        p, gp = calc.params, calc.gel.params
+        sR = math.sqrt(gp.R_gel)
+        dstar = (math.pi * p.Sigma1 * gp.R_gel / (2.5 * p.E1 * sR)) ** (2.0 / 3.0)
+        kz = 3.75 * p.E1 * sR * math.sqrt(dstar)
+        bottom = x[:, 2] < gp.R_gel + 0.25 * gp.spacing
+        zz = np.zeros(3 * len(x))
+        zz[3 * np.flatnonzero(bottom) + 2] = kz
+        K = (K + sp.diags(zz)).tocsr()
     d = K.diagonal()
     M = spla.LinearOperator(K.shape, matvec=lambda v: v / d)
-    x = atoms.positions[moving]
     r = np.linalg.norm(x, axis=1)
     n = x / r[:, None]
     lining = r < a + 0.5 * calc.gel.params.spacing
@@ -390,7 +408,10 @@ def far_field_compliance(atoms, boundary, b, a, loads=FAR_FIELD_LOADS):
     out = []
     for name in loads:
         f = np.where(lining[:, None], weights[name][:, None] * n, 0.0)
-        f[lining] -= f[lining].mean(axis=0)
+        if glass:
+            f[lining, :2] -= f[lining, :2].mean(axis=0)
+        else:
+            f[lining] -= f[lining].mean(axis=0)
         u, info = spla.cg(K, f.ravel(), rtol=1e-10, maxiter=50000, M=M)
         if info != 0:
             raise RuntimeError(f"conjugate gradients did not converge (b = {b}, {boundary})")

@@ -61,7 +61,8 @@ from .parameters import ParameterError, RangeChecked, _meta
 __all__ = ["GelParameters", "GelNetwork", "Cylinder", "prepare_gel",
            "biaxial_compression", "bond_stiffness_for", "MODULUS_CALIBRATION",
            "PACKING_FRACTION", "PACKING_STEPS", "ActiveRegion", "confinement_error",
-           "frozen_radius", "POISSON_RATIO", "ElasticBoundary", "ELASTIC_BOUNDARY_ERROR"]
+           "frozen_radius", "POISSON_RATIO", "ElasticBoundary", "ELASTIC_BOUNDARY_ERROR",
+           "ELASTIC_BOUNDARY_ERROR_GLASS"]
 
 #: Poisson's ratio of the prepared network (measured, README calibration table)
 POISSON_RATIO = 0.22
@@ -723,8 +724,20 @@ def _lame_c(nu):
 #: constant 0.21 for the worst load; a fixed surface: 2.09).
 ELASTIC_BOUNDARY_ERROR = 0.25
 
+#: The same for a gel on the glass (G-II, :func:`asefilm.scenes.sandwiched`):
+#: a half ball of radius ``a`` vacated on the glass, the gel free to slide
+#: along it and held in its normal by the glass's contact at the adhesive
+#: equilibrium (``python benchmarks/bench_far_field.py --scene GII``: a = 3.5
+#: um, a 44 um wide box 22 and 34 um high, the three loads, 1.5 <= b/a <= 4
+#: against b = 5 a; largest error 11.1 % at b = 1.5 a and 5.2 % at 2 a, both
+#: the shear load; the worst ``error (b/a)^3`` of any row 0.41, and 0.504 for
+#: the smaller cavity of the test, a = 2.5 um at b = 2 a against a whole
+#: 14 um slab; a fixed surface: 3.5-3.6 % at b = 5 a, 6.0 % at 4 a, above
+#: the thick-shell law).
+ELASTIC_BOUNDARY_ERROR_GLASS = 0.55
 
-def confinement_error(a, b, nu=POISSON_RATIO, boundary="fixed"):
+
+def confinement_error(a, b, nu=POISSON_RATIO, boundary="fixed", glass=False):
     """Relative error of the confinement stiffness of a gel held at radius ``b``.
 
     A spherical cavity of radius ``a`` in a linear-elastic gel (Poisson's
@@ -740,8 +753,10 @@ def confinement_error(a, b, nu=POISSON_RATIO, boundary="fixed"):
     (``boundary="elastic"``: the exterior's exact response to the uniform
     expansion, ``4 G/b`` per unit area) the isotropic error vanishes in the
     continuum; the measured bound over isotropic and anisotropic loads of
-    the particle gel is ``ELASTIC_BOUNDARY_ERROR x`` (either sign).  Returns the
-    relative error (a fraction, positive for all three).
+    the particle gel is ``ELASTIC_BOUNDARY_ERROR x`` (either sign), and
+    ``ELASTIC_BOUNDARY_ERROR_GLASS x`` for a half ball on the glass
+    (``glass=True``, G-II).  Returns the relative error (a fraction,
+    positive for all three).
 
     Parameters
     ----------
@@ -750,6 +765,9 @@ def confinement_error(a, b, nu=POISSON_RATIO, boundary="fixed"):
     nu : float
         Poisson's ratio, ``-1 < nu < 0.5``.
     boundary : {"fixed", "free", "elastic"}
+    glass : bool
+        A gel on the glass (G-II): the measured constant of the elastic
+        boundary there (the fixed and free surfaces keep the thick-shell law).
     """
     a = float(a)
     b = float(b)
@@ -762,25 +780,27 @@ def confinement_error(a, b, nu=POISSON_RATIO, boundary="fixed"):
     if boundary == "free":
         return 1.0 - (1 - x) / (1 + x / c)
     if boundary == "elastic":
-        return ELASTIC_BOUNDARY_ERROR * x
+        return (ELASTIC_BOUNDARY_ERROR_GLASS if glass else ELASTIC_BOUNDARY_ERROR) * x
     raise ValueError(f"boundary must be 'fixed', 'free' or 'elastic', got {boundary!r}")
 
 
-def frozen_radius(a, tolerance, nu=POISSON_RATIO, boundary="fixed"):
-    """The smallest ``b`` with ``confinement_error(a, b, nu, boundary) <= tolerance``.
+def frozen_radius(a, tolerance, nu=POISSON_RATIO, boundary="fixed", glass=False):
+    """The smallest ``b`` with ``confinement_error(a, b, nu, boundary, glass) <= tolerance``.
 
     Fixed surface: ``(1 + c x)/(1 - x) = 1 + tol`` gives
     ``x = tol/(1 + c + tol)``, ``b = a x^(-1/3)``: 3.5 a for 5 %, 2.8 a for
     10 %, 4.7 a for 2 % (``nu = 0.22``).  Elastic boundary:
     ``b = a (ELASTIC_BOUNDARY_ERROR/tol)^(1/3)``: 1.7 a for 5 %, 2.3 a for 2 %
     (below ``a`` for ``tol > 0.25``: :class:`ActiveRegion` keeps at least
-    ``a + margin``).
+    ``a + margin``); on the glass ``ELASTIC_BOUNDARY_ERROR_GLASS``: 2.2 a
+    for 5 %.
     """
     tol = float(tolerance)
     if not (math.isfinite(tol) and tol > 0):
         raise ValueError(f"tolerance must be a positive fraction, got {tolerance!r}")
     if boundary == "elastic":
-        return float(a) * (ELASTIC_BOUNDARY_ERROR / tol) ** (1.0 / 3.0)
+        C = ELASTIC_BOUNDARY_ERROR_GLASS if glass else ELASTIC_BOUNDARY_ERROR
+        return float(a) * (C / tol) ** (1.0 / 3.0)
     if boundary != "fixed":
         raise ValueError(f"boundary must be 'fixed' or 'elastic', got {boundary!r}")
     c = _lame_c(nu)
@@ -889,6 +909,19 @@ class ActiveRegion:
     of the nearest sphere of the old surface, and the solve relaxes the
     rest (a disturbance of the order of the boundary's error).
 
+    On the glass (a scene with the ``gel_substrate`` term, G-II) the region
+    is the half ball around the founder's footprint on the glass (``centre``
+    defaults to the cells' mean position projected onto ``z = 0``), and the
+    elastic boundary's measured constant is
+    :data:`ELASTIC_BOUNDARY_ERROR_GLASS` (``b = 2.2 a`` for 5 %).  Its
+    springs stand for a thick gel: measured against the whole gel of a slab
+    of height ``h`` moving (a = 3.5 um, b = 2 a), the error is that of the
+    thick gel (4-5 %) for ``h >= 2 b`` and three times larger (15 %) at
+    ``h = 1.4 b``, where the gel above is a plate rather than a half-space.
+    So once the required ``b`` exceeds :attr:`SLAB_FRACTION` ``h`` (``h``
+    the height of the gel's top sphere) the whole gel is released (a
+    :class:`UserWarning` says so once): a thin slab is then solved whole.
+
     Parameters
     ----------
     atoms : ase.Atoms
@@ -908,6 +941,10 @@ class ActiveRegion:
     boundary : {"fixed", "elastic"}
         The surface at ``b``: held fixed (default) or elastic (above).
     """
+
+    #: on the glass, the elastic boundary's largest ``b`` as a fraction of
+    #: the gel's height (above)
+    SLAB_FRACTION = 0.5
 
     def __init__(self, atoms, tolerance=0.05, *, margin=None, centre=None, ratio=1.1,
                  nu=POISSON_RATIO, boundary="fixed"):
@@ -931,11 +968,20 @@ class ActiveRegion:
         self._R_gel = float(net.params.R_gel)
         G = net.n_particles
         cells = np.flatnonzero(atoms.arrays["species"] == CELL)
+        #: whether the gel lies on the glass (the scene has the gel-substrate term)
+        self.glass = "gel_substrate" in getattr(atoms.calc, "terms", ())
         if centre is None:
             if not len(cells):
                 raise ValueError("ActiveRegion: no cells to centre on; pass centre=")
             centre = atoms.positions[cells].mean(axis=0)
+            if self.glass:
+                centre = np.array([centre[0], centre[1], 0.0])  # the footprint on the glass
         self.centre = np.asarray(centre, float).reshape(3)
+        #: the gel's height above the glass (um; None off the glass)
+        self.height = float(net.positions[:, 2].max()) if self.glass and G else None
+        #: whether the whole gel was released (an elastic boundary on the glass
+        #: that outgrew the gel's height, above)
+        self.released_all = False
         self.tolerance = tol
         self.margin = margin
         self.ratio = ratio
@@ -970,7 +1016,11 @@ class ActiveRegion:
             # the calculator lists no contact with the exterior: keep it out of
             # reach of every cell (a sphere touching a tip has its centre within R_gel)
             margin = max(margin, 2.0 * self._R_gel)
-        b = max(frozen_radius(a, self.tolerance, self.nu, self.boundary), a + margin, 1.0)
+        b = max(frozen_radius(a, self.tolerance, self.nu, self.boundary, self.glass),
+                a + margin, 1.0)
+        if (self.boundary == "elastic" and self.height is not None
+                and b > self.SLAB_FRACTION * self.height):
+            return math.inf  # a slab, not a half-space: the whole gel moves
         k = math.ceil(math.log(b) / math.log(self.ratio) - 1e-12)
         return self.ratio ** k
 
@@ -988,6 +1038,14 @@ class ActiveRegion:
             b = max(b, float(radius))
         if b <= self.radius:
             return False
+        if math.isinf(b) and not self.released_all:
+            import warnings
+            self.released_all = True
+            warnings.warn(f"ActiveRegion: the elastic far-field boundary on the glass needs "
+                          f"b <= {self.SLAB_FRACTION:g} x the gel's height "
+                          f"{self.height:.3g} um (a thick gel); the biofilm (radius "
+                          f"{self.biofilm_radius(atoms):.3g} um) needs more, so the whole gel "
+                          f"now moves", UserWarning, stacklevel=2)
         self.radius = b
         release = self._order[:int(np.searchsorted(self._dsorted, b, side="right"))]
         keep = self.base[release]
@@ -1076,5 +1134,7 @@ class ActiveRegion:
     def error(self, atoms) -> float:
         """:func:`confinement_error` of the current biofilm radius and ``b``."""
         a = self.biofilm_radius(atoms)
-        return (confinement_error(a, self.radius, self.nu, self.boundary)
+        if math.isinf(self.radius) and a < self.radius:
+            return 0.0  # the whole gel moves: the box itself
+        return (confinement_error(a, self.radius, self.nu, self.boundary, self.glass)
                 if a < self.radius else float("inf"))

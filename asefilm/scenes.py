@@ -32,11 +32,13 @@ the default ``gel_extent`` of 36 um (``b = 18`` um); 5 % needs ``b >= 3.5 a``,
 cube, or ``(Lx, Ly, Lz)``) and ``far_field``, a bound on that error with
 which the gel farther than the bound's ``b`` from the growing biofilm is
 not evaluated (:class:`asefilm.gel.ActiveRegion`): the cost then follows the
-biofilm, not the box.  In G-I (``far_field_boundary="elastic"``, default) the
-gel beyond ``b`` is replaced by springs of its stiffness
-(:class:`asefilm.gel.ElasticBoundary`, measured error ``0.25 (a/b)^3``, so
-``b = 1.7 a`` for 5 %); in G-II, and with ``far_field_boundary="fixed"``, it
-is held fixed (``b = 3.5 a`` for 5 %).
+biofilm, not the box.  With ``far_field_boundary="elastic"`` (the default)
+the gel beyond ``b`` is replaced by springs of its stiffness
+(:class:`asefilm.gel.ElasticBoundary`, measured error ``0.25 (a/b)^3`` in
+G-I, so ``b = 1.7 a`` for 5 %, and ``0.55 (a/b)^3`` around a half ball on
+the glass in G-II, ``b = 2.2 a``, while ``b`` is at most half the gel's
+height); with ``far_field_boundary="fixed"`` (and in G-II with a soft
+cylinder) it is held fixed (``b = 3.5 a`` for 5 % by the thick-shell law).
 """
 from __future__ import annotations
 
@@ -251,7 +253,8 @@ def embedded(params: Parameters | None = None, *, seed=0, gel_extent=None, gel_p
 
 
 def sandwiched(params: Parameters | None = None, *, seed=0, gel_extent=None, gel_params=None,
-               E_gel=None, skin=0.4, knockout=None, soft_cylinder=None, far_field=None):
+               E_gel=None, skin=0.4, knockout=None, soft_cylinder=None, far_field=None,
+               far_field_boundary=None):
     """G-II: one founder lying on the glass substrate under gel.
 
     Terms: all six (cell-cell, cell-gel, gel network, cell-substrate,
@@ -268,11 +271,30 @@ def sandwiched(params: Parameters | None = None, *, seed=0, gel_extent=None, gel
     soft_cylinder : float or (factor, radius), optional
         Make a vertical cylinder through the founder (radius 20 um by
         default) ``factor`` times softer (paper: 10-25 in a 20 kPa gel).
+    far_field_boundary : {None, "elastic", "fixed"}
+        As for :func:`embedded`, on the half ball around the founder's
+        footprint on the glass: ``"elastic"`` (the default without
+        ``soft_cylinder``) has the measured error
+        ``ELASTIC_BOUNDARY_ERROR_GLASS (a/b)^3`` (0.55, so ``b = 2.2 a`` for
+        5 %) while ``b`` is at most half the gel's height, and releases the
+        whole gel beyond (:class:`asefilm.gel.ActiveRegion`: a thin slab is
+        a plate, which the springs do not stand for); ``"fixed"`` (the
+        default with ``soft_cylinder``, whose softened gel the springs'
+        uniform modulus would misstate) holds the surface at ``b = 3.5 a``
+        (the thick-shell law; measured on the glass the error is larger,
+        6 % at ``4 a``, README "Scenes").
     Other arguments as :func:`embedded`.
     """
+    if far_field_boundary is None:
+        far_field_boundary = "fixed" if soft_cylinder is not None else "elastic"
+    _check_boundary(far_field_boundary)
+    if soft_cylinder is not None and far_field_boundary == "elastic":
+        raise ValueError("far_field_boundary='elastic' takes a uniform gel beyond b, which "
+                         "soft_cylinder breaks; use far_field_boundary='fixed' (or None, which "
+                         "chooses it) with soft_cylinder")
     atoms, calc = _gel_scene(params, gel_params, seed, gel_extent, True, soft_cylinder, skin,
                              knockout, E_gel)
-    return _far_field(_finish(atoms, calc, "sandwiched", seed), far_field, "fixed")
+    return _far_field(_finish(atoms, calc, "sandwiched", seed), far_field, far_field_boundary)
 
 
 def _check_boundary(boundary):

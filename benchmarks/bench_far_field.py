@@ -13,16 +13,24 @@ the fitted constant ``C`` of ``error = C (a/b)^3`` from the two largest
 ``b`` below the reference is what :data:`asefilm.gel.ELASTIC_BOUNDARY_ERROR`
 rounds up.
 
+``--scene GII`` does the same for a half ball vacated on the glass of a
+G-II scene (:func:`asefilm.scenes.sandwiched`) under a gel slab (``--height``,
+default half the cube's side), the bottom layer of the gel held by the
+glass's normal stiffness (the gel slides along the glass; see
+:func:`asefilm.calibration.far_field_compliance`).
+
 Run ``python benchmarks/bench_far_field.py`` (a = 3.5 um in a 44 um cube,
-b/a = 1.5 .. 5, about 5 minutes) or ``--smoke`` (a 20 um cube, seconds).
-Writes ``benchmarks/results/far_field.json`` (``far_field-smoke.json``) and
-prints a table.
+b/a = 1.5 .. 5, about 5 minutes), ``--scene GII`` (about 2 minutes) or
+``--smoke`` (a 20 um cube, both scenes, seconds).  Writes
+``benchmarks/results/far_field.json`` (``far_field-gii.json``; smoke:
+``...-smoke.json``) and prints a table.
 """
 from __future__ import annotations
 
 import argparse
 import json
 import pathlib
+import sys
 import time
 
 from asefilm import scenes
@@ -36,14 +44,31 @@ def main(argv=None):
     ap.add_argument("--radius", type=float, default=3.5, help="cavity radius a (um)")
     ap.add_argument("--extent", type=float, default=44.0, help="gel cube side (um)")
     ap.add_argument("--ratios", default="1.5,2,2.5,3,4,5", help="b/a, the last the reference")
+    ap.add_argument("--scene", choices=("GI", "GII"), default=None,
+                    help="GI (default): a ball in a cube of gel; GII: a half ball on the glass "
+                         "under a gel slab of half the cube's height (--smoke without "
+                         "--scene runs both)")
+    ap.add_argument("--height", type=float, default=None,
+                    help="GII: gel height above the glass (um; default half the cube side)")
     ap.add_argument("--output", default=None)
     args = ap.parse_args(argv)
+    if args.scene is None:
+        if args.smoke:
+            for scene in ("GI", "GII"):
+                main(list(sys.argv[1:] if argv is None else argv) + ["--scene", scene])
+            return
+        args.scene = "GI"
     if args.smoke:
         args.radius, args.extent, args.ratios = 2.5, 20.0, "2,3"
     a = args.radius
     ratios = [float(v) for v in args.ratios.split(",")]
-    atoms = scenes.embedded(seed=0, gel_extent=args.extent, E_gel=1e4,
-                            gel_params=GelParameters(vacate_radius=a))
+    gp = GelParameters(vacate_radius=a)
+    if args.scene == "GI":
+        atoms = scenes.embedded(seed=0, gel_extent=args.extent, E_gel=1e4, gel_params=gp)
+    else:
+        h = 0.5 * args.extent if args.height is None else args.height
+        atoms = scenes.sandwiched(seed=0, gel_extent=(args.extent, args.extent, h),
+                                  E_gel=1e4, gel_params=gp)
     rows = []
     t0 = time.perf_counter()
     for q in ratios:
@@ -74,12 +99,17 @@ def main(argv=None):
               + " ".join(f"{100 * r[f'error_{k}']:12.2f}%" for k in LOADS) + f" {lf:>11}")
     print("fitted C of error = C (a/b)^3, elastic:", {k: round(v, 3) for k, v in fit.items()},
           f"(ELASTIC_BOUNDARY_ERROR = {ELASTIC_BOUNDARY_ERROR})")
-    out = {"command": "python benchmarks/bench_far_field.py" + (" --smoke" if args.smoke else ""),
+    gii = args.scene == "GII"
+    out = {"command": "python benchmarks/bench_far_field.py" + (" --scene GII" if gii else "")
+           + ("" if args.height is None else f" --height {args.height:g}")
+           + (" --smoke" if args.smoke else ""), "scene": args.scene,
+           "height_um": (0.5 * args.extent if args.height is None else args.height) if gii
+           else None,
            "a_um": a, "extent_um": args.extent, "rows": rows, "fit_C": fit,
            "ELASTIC_BOUNDARY_ERROR": ELASTIC_BOUNDARY_ERROR,
            "wall_s": time.perf_counter() - t0}
     path = pathlib.Path(args.output or pathlib.Path(__file__).parent / "results" / (
-        "far_field-smoke.json" if args.smoke else "far_field.json"))
+        ("far_field-gii" if gii else "far_field") + ("-smoke.json" if args.smoke else ".json")))
     path.parent.mkdir(exist_ok=True)
     path.write_text(json.dumps(out, indent=1))
     print("wrote", path)

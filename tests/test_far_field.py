@@ -502,3 +502,86 @@ def test_properties_without_atoms_use_the_last_atoms(gi):
     atoms.calc.results.pop("stress", None)
     with pytest.raises(ValueError, match="pass them"):
         atoms.calc.get_stress()
+
+
+def test_glass_elastic_error_law_and_its_radius():
+    """On the glass (G-II) the elastic boundary's constant is
+    ELASTIC_BOUNDARY_ERROR_GLASS; the fixed and free surfaces keep the
+    thick-shell law."""
+    from asefilm.gel import ELASTIC_BOUNDARY_ERROR_GLASS as C
+    b = frozen_radius(1.0, 0.05, boundary="elastic", glass=True)
+    assert b == pytest.approx((C / 0.05) ** (1 / 3), rel=1e-12)
+    assert confinement_error(1.0, b, boundary="elastic", glass=True) == pytest.approx(0.05)
+    assert b > frozen_radius(1.0, 0.05, boundary="elastic")
+    assert frozen_radius(1.0, 0.05, glass=True) == frozen_radius(1.0, 0.05)
+    assert confinement_error(1.0, 3.0, glass=True) == confinement_error(1.0, 3.0)
+
+
+def _slab_compliances(b, extent=(26.0, 26.0, 14.0), a=2.5):
+    """Compliances (isotropic, axisymmetric, shear) of loads on the half ball
+    (a = 2.5 um) vacated on the glass of a G-II slab, the moving gel cut at
+    ``b`` (elastic and fixed), and with the whole slab moving."""
+    from asefilm.calibration import far_field_compliance
+    atoms = scenes.sandwiched(seed=1, gel_extent=extent, E_gel=1e4)
+    whole = far_field_compliance(atoms, "fixed", 1e3, a)[0]
+    el = far_field_compliance(atoms, "elastic", b, a)[0]
+    fx = far_field_compliance(atoms, "fixed", b, a)[0]
+    return el / whole - 1.0, fx / whole - 1.0
+
+
+def test_glass_elastic_boundary_gives_the_whole_slab_at_twice_the_radius():
+    """A loaded half ball on the glass (a = 2.5 um) in a 14 um slab: with
+    the springs at b = 2 a (h/b = 2.8) the compliances are those of the whole
+    slab moving within the measured bound ELASTIC_BOUNDARY_ERROR_GLASS
+    (a/b)^3 = 6.9 % (measured: -3.2, -3.3, +6.3 % for the isotropic,
+    axisymmetric and shear loads); held fixed at 2 a the gel is 14-24 %
+    too stiff."""
+    from asefilm.gel import ELASTIC_BOUNDARY_ERROR_GLASS as C
+    el, fx = _slab_compliances(5.0)
+    bound = C * 0.5 ** 3
+    assert np.all(np.abs(el) <= bound), el
+    assert np.all(fx < -0.12), fx
+    assert np.all(np.abs(el) < 0.5 * np.abs(fx))
+
+
+def test_glass_region_centres_on_the_footprint_and_releases_a_thin_slab():
+    """In G-II the region is the half ball around the founder's footprint on
+    the glass, the elastic boundary is the default, and once b exceeds half
+    the gel's height the whole gel moves (with a warning) and the error is
+    that of the box itself."""
+    thick = scenes.sandwiched(seed=0, gel_extent=(16.0, 16.0, 16.0), E_gel=1e4,
+                              far_field=0.05)
+    reg = thick.calc.active_region
+    assert reg.glass and reg.boundary == "elastic"
+    np.testing.assert_array_equal(reg.centre, [0.0, 0.0, 0.0])
+    assert not reg.released_all and reg.radius <= 0.5 * reg.height
+    assert len(thick.calc.gel_boundary.index) > 0
+    assert thick.info["far_field_boundary"] == "elastic"
+    with pytest.warns(UserWarning, match="whole gel"):
+        thin = scenes.sandwiched(seed=0, gel_extent=(16.0, 16.0, 6.0), E_gel=1e4,
+                                 far_field=0.05)
+    reg = thin.calc.active_region
+    G = thin.calc.gel.n_particles
+    assert reg.released_all and math.isinf(reg.radius)
+    np.testing.assert_array_equal(thin.arrays["anchored"][:G], reg.base)
+    assert len(thin.calc.gel_boundary.index) == 0
+    assert reg.error(thin) == 0.0
+    assert reg.update(thin) is False  # nothing left to release
+
+
+def test_sandwiched_far_field_boundary_choices():
+    """Elastic by default, fixed with a soft cylinder (whose softened gel the
+    springs' uniform modulus would misstate); elastic with a soft cylinder and
+    unknown boundaries are refused before the gel is prepared."""
+    ext = (16.0, 16.0, 16.0)
+    soft = scenes.sandwiched(seed=0, gel_extent=ext, E_gel=2e4, soft_cylinder=(10.0, 4.0),
+                             far_field=0.05)
+    assert soft.calc.active_region.boundary == "fixed"
+    fixed = scenes.sandwiched(seed=0, gel_extent=ext, far_field=0.05,
+                              far_field_boundary="fixed")
+    assert fixed.calc.active_region.boundary == "fixed" and fixed.calc.gel_boundary is None
+    with pytest.raises(ValueError, match="soft_cylinder"):
+        scenes.sandwiched(seed=0, gel_extent=ext, soft_cylinder=10.0, far_field=0.05,
+                          far_field_boundary="elastic")
+    with pytest.raises(ValueError, match="far_field_boundary"):
+        scenes.sandwiched(seed=0, gel_extent=ext, far_field=0.05, far_field_boundary="free")
