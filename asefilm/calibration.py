@@ -345,7 +345,7 @@ def cavity_test(params: GelParameters | None = None, *, a=2.5, b=12.5, seed=0,
 FAR_FIELD_LOADS = ("isotropic", "axisymmetric", "shear")
 
 
-def far_field_compliance(atoms, boundary, b, a, loads=FAR_FIELD_LOADS):
+def far_field_compliance(atoms, boundary, b, a, loads=FAR_FIELD_LOADS, glass="adhered"):
     """Compliances ``f . u`` of loads on a cavity with the moving gel cut at ``b``.
 
     ``atoms`` is a G-I scene (:func:`asefilm.scenes.embedded`) whose vacated
@@ -360,13 +360,18 @@ def far_field_compliance(atoms, boundary, b, a, loads=FAR_FIELD_LOADS):
     solved by conjugate gradients to 1e-10.  The loads are radial unit
     forces on the spheres within ``a + spacing/2`` weighted by
     :data:`FAR_FIELD_LOADS`, net force removed.  On the glass (G-II) the
-    spheres of the bottom layer (centres within ``spacing/4`` of touching)
-    also carry the glass's normal stiffness at the adhesive equilibrium,
-    ``(15/4) E1 R_gel^(1/2) delta*^(1/2)`` with ``(5/2) E1 R_gel^(1/2)
-    delta*^(3/2) = pi Sigma1 R_gel`` (the gel slides freely along the
-    glass), and only the net lateral force is removed (the glass bears the
-    normal one).  Resets the scene's anchored mask and boundary first.
-    Returns ``(compliances (len(loads),), moving spheres)``.
+    gel slides freely along the glass and only the net lateral force is
+    removed.  The glass's normal response is one-sided (a prepared gel
+    rests on it untouched, ``z >= R_gel``; a sphere pressed into it is
+    pulled to the adhesive equilibrium, one pulled up leaves it), so two
+    linear limits bound it: ``glass="adhered"``, the spheres of the bottom
+    layer (centres within ``spacing/4`` of touching) held by the glass's
+    normal stiffness at the adhesive equilibrium, ``(15/4) E1
+    R_gel^(1/2) delta*^(1/2)`` with ``(5/2) E1 R_gel^(1/2) delta*^(3/2) = pi
+    Sigma1 R_gel`` (:func:`asefilm.gel.glass_normal_stiffness`);
+    ``glass="free"``, no normal stiffness (a traction-free bottom).  Resets the scene's
+    anchored mask and boundary first.  Returns ``(compliances (len(loads),),
+    moving spheres)``.
     """
     import scipy.sparse as sp
     import scipy.sparse.linalg as spla
@@ -388,12 +393,13 @@ def far_field_compliance(atoms, boundary, b, a, loads=FAR_FIELD_LOADS):
     # a tiny drag removes the zero modes of spheres left without bonds at the cut
     K = (op.G + 1e-9 * op.G.diagonal().mean() * sp.identity(op.G.shape[0])).tocsr()
     x = atoms.positions[moving]
-    glass = "gel_substrate" in getattr(calc, "terms", ())
-    if glass:
-        p, gp = calc.params, calc.gel.params
-        sR = math.sqrt(gp.R_gel)
-        dstar = (math.pi * p.Sigma1 * gp.R_gel / (2.5 * p.E1 * sR)) ** (2.0 / 3.0)
-        kz = 3.75 * p.E1 * sR * math.sqrt(dstar)
+    if glass not in ("adhered", "free"):
+        raise ValueError(f"glass must be 'adhered' or 'free', got {glass!r}")
+    on_glass = bool(getattr(calc.gel, "substrate", False))
+    if on_glass and glass == "adhered":
+        from .gel import glass_normal_stiffness
+        gp = calc.gel.params
+        kz = glass_normal_stiffness(calc.params, gp.R_gel)
         bottom = x[:, 2] < gp.R_gel + 0.25 * gp.spacing
         zz = np.zeros(3 * len(x))
         zz[3 * np.flatnonzero(bottom) + 2] = kz
@@ -408,7 +414,7 @@ def far_field_compliance(atoms, boundary, b, a, loads=FAR_FIELD_LOADS):
     out = []
     for name in loads:
         f = np.where(lining[:, None], weights[name][:, None] * n, 0.0)
-        if glass:
+        if on_glass:
             f[lining, :2] -= f[lining, :2].mean(axis=0)
         else:
             f[lining] -= f[lining].mean(axis=0)

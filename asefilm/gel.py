@@ -62,7 +62,8 @@ __all__ = ["GelParameters", "GelNetwork", "Cylinder", "prepare_gel",
            "biaxial_compression", "bond_stiffness_for", "MODULUS_CALIBRATION",
            "PACKING_FRACTION", "PACKING_STEPS", "ActiveRegion", "confinement_error",
            "frozen_radius", "POISSON_RATIO", "ElasticBoundary", "ELASTIC_BOUNDARY_ERROR",
-           "ELASTIC_BOUNDARY_ERROR_GLASS"]
+           "GLASS_ERROR_TABLE", "glass_error_constant",
+           "glass_fixed_factor", "glass_normal_stiffness"]
 
 #: Poisson's ratio of the prepared network (measured, README calibration table)
 POISSON_RATIO = 0.22
@@ -724,20 +725,71 @@ def _lame_c(nu):
 #: constant 0.21 for the worst load; a fixed surface: 2.09).
 ELASTIC_BOUNDARY_ERROR = 0.25
 
-#: The same for a gel on the glass (G-II, :func:`asefilm.scenes.sandwiched`):
-#: a half ball of radius ``a`` vacated on the glass, the gel free to slide
-#: along it and held in its normal by the glass's contact at the adhesive
-#: equilibrium (``python benchmarks/bench_far_field.py --scene GII``: a = 3.5
-#: um, a 44 um wide box 22 and 34 um high, the three loads, 1.5 <= b/a <= 4
-#: against b = 5 a; largest error 11.1 % at b = 1.5 a and 5.2 % at 2 a, both
-#: the shear load; the worst ``error (b/a)^3`` of any row 0.41, and 0.504 for
-#: the smaller cavity of the test, a = 2.5 um at b = 2 a against a whole
-#: 14 um slab; a fixed surface: 3.5-3.6 % at b = 5 a, 6.0 % at 4 a, above
-#: the thick-shell law).
-ELASTIC_BOUNDARY_ERROR_GLASS = 0.55
+#: The same for a gel on the glass (G-II, :func:`asefilm.scenes.sandwiched`),
+#: as a table ``(rho, C, F)`` interpolated linearly in ``rho`` (clamped at
+#: its ends) by :func:`glass_error_constant` (``C``) and
+#: :func:`glass_fixed_factor` (``F``, the fixed surface's error over the
+#: thick-shell law's).  ``rho = k_glass/(E_gel R_gel)`` measures how firmly
+#: the glass holds the gel's bottom layer in its normal
+#: (:func:`glass_normal_stiffness`: 4,360 pN/um per sphere at the defaults,
+#: so ``rho`` = 14.5 / 0.436 / 0.145 / 0.0436 at 300 Pa / 10 / 30 / 100 kPa;
+#: 0 a bottom free of the glass).  Measured with ``python
+#: benchmarks/bench_far_field.py --scene GII --height 44 [--E-gel E | --glass
+#: free]``: a half ball of a = 3.5 um vacated on the glass, a gel 44 um wide
+#: and high, the three loads, 1.5 <= b/a <= 5 against the whole gel moving.
+#: ``C`` rounds up the worst ``|error| (b/a)^3`` of the elastic rows with
+#: 2 <= b/a <= 3 (0.40 / 0.48 / 0.55 / 1.03 / 1.47 from 300 Pa to the free
+#: bottom; 0.504 for the smaller cavity of the test, a = 2.5 um, b = 2 a,
+#: 10 kPa).  ``F`` is the fixed rows' largest stiffness error over the law
+#: (over the loads, at b = 5 a where it is largest: 1.08 / 1.72 / 2.83 / 4.09
+#: / 5.2) raised by a fifth, as the whole box is itself held at its anchors
+#: (6.3 a) and so too stiff by about 0.5-0.9 % (the elastic rows at 4-5 a
+#: show it).  Softer glass, larger
+#: errors: the springs stand for the gel's mirror image below a glass that
+#: holds it, and a free bottom's error decays slower than ``(a/b)^3``.
+GLASS_ERROR_TABLE = ((0.0, 1.6, 6.3), (0.0436, 1.1, 5.0), (0.145, 0.6, 3.5),
+                     (0.436, 0.55, 2.1), (14.5, 0.45, 1.3))
 
 
-def confinement_error(a, b, nu=POISSON_RATIO, boundary="fixed", glass=False):
+def glass_normal_stiffness(params, R_gel):
+    """The glass's normal stiffness (pN/um) on a gel sphere of radius
+    ``R_gel`` (um) at the adhesive equilibrium of the gel-substrate energy
+    ``E1 R_gel^(1/2) delta^(5/2) - Sigma1 pi R_gel delta`` (``params``: the
+    model's :class:`~asefilm.parameters.Parameters`): ``(15/4) E1
+    R_gel^(1/2) delta*^(1/2)`` with ``(5/2) E1 R_gel^(1/2) delta*^(3/2) = pi
+    Sigma1 R_gel``; 0 without contact stiffness or adhesion."""
+    E1, S1 = float(params.E1), float(params.Sigma1)
+    if not (E1 > 0 and S1 > 0):
+        return 0.0
+    sR = math.sqrt(R_gel)
+    dstar = (math.pi * S1 * R_gel / (2.5 * E1 * sR)) ** (2.0 / 3.0)
+    return 3.75 * E1 * sR * math.sqrt(dstar)
+
+
+def _glass_table(rho, col):
+    t = GLASS_ERROR_TABLE
+    r = 0.0 if rho is None else float(rho)
+    if not (math.isfinite(r) and r >= 0):
+        raise ValueError(f"rho must be a ratio >= 0, got {rho!r}")
+    return float(np.interp(r, [p[0] for p in t], [p[col] for p in t]))
+
+
+def glass_error_constant(rho=None):
+    """``C`` of the elastic boundary's error ``C (a/b)^3`` on the glass for
+    the glass-to-gel stiffness ratio ``rho`` (:data:`GLASS_ERROR_TABLE`;
+    None: the free bottom, the largest)."""
+    return _glass_table(rho, 1)
+
+
+def glass_fixed_factor(rho=None):
+    """The fixed surface's error on the glass over the thick-shell law's,
+    for the glass-to-gel stiffness ratio ``rho`` (:data:`GLASS_ERROR_TABLE`;
+    None: the free bottom, the largest)."""
+    return _glass_table(rho, 2)
+
+
+
+def confinement_error(a, b, nu=POISSON_RATIO, boundary="fixed", glass=False, rho=None):
     """Relative error of the confinement stiffness of a gel held at radius ``b``.
 
     A spherical cavity of radius ``a`` in a linear-elastic gel (Poisson's
@@ -754,7 +806,7 @@ def confinement_error(a, b, nu=POISSON_RATIO, boundary="fixed", glass=False):
     expansion, ``4 G/b`` per unit area) the isotropic error vanishes in the
     continuum; the measured bound over isotropic and anisotropic loads of
     the particle gel is ``ELASTIC_BOUNDARY_ERROR x`` (either sign), and
-    ``ELASTIC_BOUNDARY_ERROR_GLASS x`` for a half ball on the glass
+    ``glass_error_constant(rho) x`` for a half ball on the glass
     (``glass=True``, G-II).  Returns the relative error (a fraction,
     positive for all three).
 
@@ -767,7 +819,11 @@ def confinement_error(a, b, nu=POISSON_RATIO, boundary="fixed", glass=False):
     boundary : {"fixed", "free", "elastic"}
     glass : bool
         A gel on the glass (G-II): the measured constant of the elastic
-        boundary there (the fixed and free surfaces keep the thick-shell law).
+        boundary there, and the fixed surface's thick-shell error times the
+        measured :func:`glass_fixed_factor` (the free surface keeps the law).
+    rho : float, optional
+        On the glass, the glass-to-gel stiffness ratio of
+        :func:`glass_error_constant` (None: a bottom free of the glass).
     """
     a = float(a)
     b = float(b)
@@ -776,34 +832,36 @@ def confinement_error(a, b, nu=POISSON_RATIO, boundary="fixed", glass=False):
     c = _lame_c(nu)
     x = (a / b) ** 3
     if boundary == "fixed":
-        return (1 + c * x) / (1 - x) - 1.0
+        return (glass_fixed_factor(rho) if glass else 1.0) * ((1 + c * x) / (1 - x) - 1.0)
     if boundary == "free":
         return 1.0 - (1 - x) / (1 + x / c)
     if boundary == "elastic":
-        return (ELASTIC_BOUNDARY_ERROR_GLASS if glass else ELASTIC_BOUNDARY_ERROR) * x
+        return (glass_error_constant(rho) if glass else ELASTIC_BOUNDARY_ERROR) * x
     raise ValueError(f"boundary must be 'fixed', 'free' or 'elastic', got {boundary!r}")
 
 
-def frozen_radius(a, tolerance, nu=POISSON_RATIO, boundary="fixed", glass=False):
-    """The smallest ``b`` with ``confinement_error(a, b, nu, boundary, glass) <= tolerance``.
+def frozen_radius(a, tolerance, nu=POISSON_RATIO, boundary="fixed", glass=False, rho=None):
+    """The smallest ``b`` with ``confinement_error(a, b, nu, boundary, glass, rho) <= tolerance``.
 
     Fixed surface: ``(1 + c x)/(1 - x) = 1 + tol`` gives
     ``x = tol/(1 + c + tol)``, ``b = a x^(-1/3)``: 3.5 a for 5 %, 2.8 a for
     10 %, 4.7 a for 2 % (``nu = 0.22``).  Elastic boundary:
     ``b = a (ELASTIC_BOUNDARY_ERROR/tol)^(1/3)``: 1.7 a for 5 %, 2.3 a for 2 %
     (below ``a`` for ``tol > 0.25``: :class:`ActiveRegion` keeps at least
-    ``a + margin``); on the glass ``ELASTIC_BOUNDARY_ERROR_GLASS``: 2.2 a
-    for 5 %.
+    ``a + margin``); on the glass :func:`glass_error_constant`: 2.2 a for
+    5 % in a 10 kPa gel, 2.8 a at 100 kPa, 3.2 a for a free bottom.
     """
     tol = float(tolerance)
     if not (math.isfinite(tol) and tol > 0):
         raise ValueError(f"tolerance must be a positive fraction, got {tolerance!r}")
     if boundary == "elastic":
-        C = ELASTIC_BOUNDARY_ERROR_GLASS if glass else ELASTIC_BOUNDARY_ERROR
+        C = glass_error_constant(rho) if glass else ELASTIC_BOUNDARY_ERROR
         return float(a) * (C / tol) ** (1.0 / 3.0)
     if boundary != "fixed":
         raise ValueError(f"boundary must be 'fixed' or 'elastic', got {boundary!r}")
     c = _lame_c(nu)
+    if glass:
+        tol = tol / glass_fixed_factor(rho)
     return float(a) * (tol / (1 + c + tol)) ** (-1.0 / 3.0)
 
 
@@ -912,8 +970,10 @@ class ActiveRegion:
     On the glass (a scene with the ``gel_substrate`` term, G-II) the region
     is the half ball around the founder's footprint on the glass (``centre``
     defaults to the cells' mean position projected onto ``z = 0``), and the
-    elastic boundary's measured constant is
-    :data:`ELASTIC_BOUNDARY_ERROR_GLASS` (``b = 2.2 a`` for 5 %).  Its
+    elastic boundary's measured constant is :func:`glass_error_constant`
+    of the glass-to-gel stiffness ratio :attr:`rho` (``b = 2.2 a`` for 5 %
+    in a 10 kPa gel, 2.8 a at 100 kPa) and the fixed surface's error is
+    :func:`glass_fixed_factor` times the thick-shell law's.  Its
     springs stand for a thick gel: measured against the whole gel of a slab
     of height ``h`` moving (a = 3.5 um, b = 2 a), the error is that of the
     thick gel (4-5 %) for ``h >= 2 b`` and three times larger (15 %) at
@@ -968,8 +1028,8 @@ class ActiveRegion:
         self._R_gel = float(net.params.R_gel)
         G = net.n_particles
         cells = np.flatnonzero(atoms.arrays["species"] == CELL)
-        #: whether the gel lies on the glass (the scene has the gel-substrate term)
-        self.glass = "gel_substrate" in getattr(atoms.calc, "terms", ())
+        #: whether the gel lies on the glass (a G-II network)
+        self.glass = bool(getattr(net, "substrate", False))
         if centre is None:
             if not len(cells):
                 raise ValueError("ActiveRegion: no cells to centre on; pass centre=")
@@ -979,6 +1039,13 @@ class ActiveRegion:
         self.centre = np.asarray(centre, float).reshape(3)
         #: the gel's height above the glass (um; None off the glass)
         self.height = float(net.positions[:, 2].max()) if self.glass and G else None
+        #: on the glass, its stiffness on the gel's bottom layer over
+        #: ``E_gel R_gel`` (:func:`glass_error_constant`; None off the glass)
+        self.rho = None
+        if self.glass:
+            gp = net.params
+            self.rho = glass_normal_stiffness(atoms.calc.params, gp.R_gel) / (
+                gp.E_gel * gp.R_gel)
         #: whether the whole gel was released (an elastic boundary on the glass
         #: that outgrew the gel's height, above)
         self.released_all = False
@@ -1016,13 +1083,14 @@ class ActiveRegion:
             # the calculator lists no contact with the exterior: keep it out of
             # reach of every cell (a sphere touching a tip has its centre within R_gel)
             margin = max(margin, 2.0 * self._R_gel)
-        b = max(frozen_radius(a, self.tolerance, self.nu, self.boundary, self.glass),
+        b = max(frozen_radius(a, self.tolerance, self.nu, self.boundary, self.glass, self.rho),
                 a + margin, 1.0)
+        k = math.ceil(math.log(b) / math.log(self.ratio) - 1e-12)
+        b = self.ratio ** k
         if (self.boundary == "elastic" and self.height is not None
                 and b > self.SLAB_FRACTION * self.height):
             return math.inf  # a slab, not a half-space: the whole gel moves
-        k = math.ceil(math.log(b) / math.log(self.ratio) - 1e-12)
-        return self.ratio ** k
+        return b
 
     def update(self, atoms, radius=None) -> bool:
         """Release the gel within the required radius (at least ``radius`` um,
@@ -1115,7 +1183,7 @@ class ActiveRegion:
         if self._per_area is None:
             self._per_area = _cut_stiffness_per_area(net)
         area = w[idx] / self._per_area if self._per_area > 0 else \
-            4.0 * math.pi * bs**2 * w[idx] / w[idx].sum()
+            (2.0 if self.glass else 4.0) * math.pi * bs**2 * w[idx] / w[idx].sum()
         p = net.params
         E = (MODULUS_CALIBRATION["modulus_per_kr"] * float(net.k_bond[cut][ok].mean())
              / p.spacing) if _calibrated_for(p) else p.E_gel
@@ -1136,5 +1204,5 @@ class ActiveRegion:
         a = self.biofilm_radius(atoms)
         if math.isinf(self.radius) and a < self.radius:
             return 0.0  # the whole gel moves: the box itself
-        return (confinement_error(a, self.radius, self.nu, self.boundary, self.glass)
+        return (confinement_error(a, self.radius, self.nu, self.boundary, self.glass, self.rho)
                 if a < self.radius else float("inf"))

@@ -35,10 +35,12 @@ not evaluated (:class:`asefilm.gel.ActiveRegion`): the cost then follows the
 biofilm, not the box.  With ``far_field_boundary="elastic"`` (the default)
 the gel beyond ``b`` is replaced by springs of its stiffness
 (:class:`asefilm.gel.ElasticBoundary`, measured error ``0.25 (a/b)^3`` in
-G-I, so ``b = 1.7 a`` for 5 %, and ``0.55 (a/b)^3`` around a half ball on
-the glass in G-II, ``b = 2.2 a``, while ``b`` is at most half the gel's
-height); with ``far_field_boundary="fixed"`` (and in G-II with a soft
-cylinder) it is held fixed (``b = 3.5 a`` for 5 % by the thick-shell law).
+G-I, so ``b = 1.7 a`` for 5 %, and ``C (a/b)^3`` around a half ball on
+the glass in G-II, ``C`` 0.45-1.1 from 300 Pa to 100 kPa, ``b = 2.2 a`` at
+10 kPa, while ``b`` is at most half the gel's height); with
+``far_field_boundary="fixed"`` (and in G-II with a soft cylinder) it is held
+fixed (``b = 3.5 a`` for 5 % by the thick-shell law in G-I, 4.5 a at 10 kPa
+on the glass, where the measured error is larger).
 """
 from __future__ import annotations
 
@@ -274,15 +276,17 @@ def sandwiched(params: Parameters | None = None, *, seed=0, gel_extent=None, gel
     far_field_boundary : {None, "elastic", "fixed"}
         As for :func:`embedded`, on the half ball around the founder's
         footprint on the glass: ``"elastic"`` (the default without
-        ``soft_cylinder``) has the measured error
-        ``ELASTIC_BOUNDARY_ERROR_GLASS (a/b)^3`` (0.55, so ``b = 2.2 a`` for
-        5 %) while ``b`` is at most half the gel's height, and releases the
-        whole gel beyond (:class:`asefilm.gel.ActiveRegion`: a thin slab is
-        a plate, which the springs do not stand for); ``"fixed"`` (the
-        default with ``soft_cylinder``, whose softened gel the springs'
-        uniform modulus would misstate) holds the surface at ``b = 3.5 a``
-        (the thick-shell law; measured on the glass the error is larger,
-        6 % at ``4 a``, README "Scenes").
+        ``soft_cylinder``) has the measured error ``C (a/b)^3``, ``C`` from
+        0.45 at 300 Pa to 1.1 at 100 kPa (:func:`asefilm.gel.glass_error_constant`:
+        the softer the glass's hold on the gel, the larger; ``b = 2.2 a``
+        for 5 % at 10 kPa, 2.8 a at 100 kPa) while ``b`` is at most half the
+        gel's height, and releases the whole gel beyond
+        (:class:`asefilm.gel.ActiveRegion`: a thin slab is a plate, which
+        the springs do not stand for); ``"fixed"`` (the default with
+        ``soft_cylinder``, whose softened gel the springs' uniform modulus
+        would misstate) holds the surface at the ``b`` of the thick-shell
+        law times the measured :func:`asefilm.gel.glass_fixed_factor`
+        (4.5 a for 5 % at 10 kPa; README "Scenes").
     Other arguments as :func:`embedded`.
     """
     if far_field_boundary is None:

@@ -36,7 +36,8 @@ import time
 from asefilm import scenes
 from asefilm.calibration import FAR_FIELD_LOADS as LOADS
 from asefilm.calibration import far_field_compliance as compliance
-from asefilm.gel import ELASTIC_BOUNDARY_ERROR, GelParameters, confinement_error
+from asefilm.gel import (ELASTIC_BOUNDARY_ERROR, GelParameters, confinement_error,
+                         glass_error_constant, glass_normal_stiffness)
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -50,12 +51,21 @@ def main(argv=None):
                          "--scene runs both)")
     ap.add_argument("--height", type=float, default=None,
                     help="GII: gel height above the glass (um; default half the cube side)")
+    ap.add_argument("--glass", choices=("adhered", "free"), default="adhered",
+                    help="GII: the glass's normal response in the linear limit "
+                         "(asefilm.calibration.far_field_compliance)")
+    ap.add_argument("--E-gel", type=float, default=1e4, help="gel modulus (Pa)")
     ap.add_argument("--output", default=None)
     args = ap.parse_args(argv)
     if args.scene is None:
         if args.smoke:
+            base = list(sys.argv[1:] if argv is None else argv)
             for scene in ("GI", "GII"):
-                main(list(sys.argv[1:] if argv is None else argv) + ["--scene", scene])
+                extra = ["--scene", scene]
+                if args.output:  # one file per scene
+                    p = pathlib.Path(args.output)
+                    extra += ["--output", str(p.with_name(f"{p.stem}-{scene.lower()}{p.suffix}"))]
+                main(base + extra)
             return
         args.scene = "GI"
     if args.smoke:
@@ -63,19 +73,27 @@ def main(argv=None):
     a = args.radius
     ratios = [float(v) for v in args.ratios.split(",")]
     gp = GelParameters(vacate_radius=a)
-    if args.scene == "GI":
-        atoms = scenes.embedded(seed=0, gel_extent=args.extent, E_gel=1e4, gel_params=gp)
+    gii = args.scene == "GII"
+    if not gii:
+        atoms = scenes.embedded(seed=0, gel_extent=args.extent, E_gel=args.E_gel, gel_params=gp)
     else:
         h = 0.5 * args.extent if args.height is None else args.height
         atoms = scenes.sandwiched(seed=0, gel_extent=(args.extent, args.extent, h),
-                                  E_gel=1e4, gel_params=gp)
+                                  E_gel=args.E_gel, gel_params=gp)
     rows = []
     t0 = time.perf_counter()
     for q in ratios:
         for boundary in ("fixed", "elastic"):
-            c, n = compliance(atoms, boundary, q * a, a)
+            c, n = compliance(atoms, boundary, q * a, a, glass=args.glass)
             rows.append({"b_over_a": q, "boundary": boundary, "moving": n,
                          **{f"compliance_{k}": float(v) for k, v in zip(LOADS, c)}})
+    if gii:
+        # the reference of a slab: the whole gel moving (an elastic boundary
+        # near the slab's top would stand for a half-space that is not there)
+        c, n = compliance(atoms, "fixed", 1e3, a, glass=args.glass)
+        whole = {"b_over_a": None, "boundary": "whole gel", "moving": n,
+                 **{f"compliance_{k}": float(v) for k, v in zip(LOADS, c)}}
+        rows.append(whole)
     ref = rows[-1]
     for r in rows:
         for k in LOADS:
@@ -83,7 +101,9 @@ def main(argv=None):
         r["lame_fixed_error"] = -confinement_error(1.0, r["b_over_a"]) / (
             1 + confinement_error(1.0, r["b_over_a"])) if r["boundary"] == "fixed" else None
     fit = {}
-    el = [r for r in rows if r["boundary"] == "elastic"][:-1]
+    el = [r for r in rows if r["boundary"] == "elastic"]
+    if not gii:
+        el = el[:-1]  # the last is the reference
     if len(el) >= 2:
         r1, r2 = el[-2], el[-1]
         for k in LOADS:
@@ -95,21 +115,43 @@ def main(argv=None):
           + f" {'Lame fixed':>11}")
     for r in rows:
         lf = "" if r["lame_fixed_error"] is None else f"{100 * r['lame_fixed_error']:10.1f}%"
-        print(f"{r['b_over_a']:5.2f} {r['boundary']:>8} {r['moving']:7d} "
+        q = "  -  " if r["b_over_a"] is None else f"{r['b_over_a']:5.2f}"
+        print(f"{q} {r['boundary']:>9} {r['moving']:7d} "
               + " ".join(f"{100 * r[f'error_{k}']:12.2f}%" for k in LOADS) + f" {lf:>11}")
+    worst = max(abs(r[f"error_{k}"]) * r["b_over_a"] ** 3 for r in el for k in LOADS) \
+        if el else None
+    rho = None
+    if gii:
+        gp = atoms.calc.gel.params
+        rho = 0.0 if args.glass == "free" else \
+            glass_normal_stiffness(atoms.calc.params, gp.R_gel) / (gp.E_gel * gp.R_gel)
+    const = glass_error_constant(rho) if gii else ELASTIC_BOUNDARY_ERROR
+    mid = [r for r in el if 2.0 <= r["b_over_a"] <= 3.0]
+    worst_mid = max(abs(r[f"error_{k}"]) * r["b_over_a"] ** 3 for r in mid for k in LOADS) \
+        if mid else None
     print("fitted C of error = C (a/b)^3, elastic:", {k: round(v, 3) for k, v in fit.items()},
-          f"(ELASTIC_BOUNDARY_ERROR = {ELASTIC_BOUNDARY_ERROR})")
-    gii = args.scene == "GII"
-    out = {"command": "python benchmarks/bench_far_field.py" + (" --scene GII" if gii else "")
-           + ("" if args.height is None else f" --height {args.height:g}")
+          f"; worst |error| (b/a)^3 of an elastic row: {worst if worst is None else round(worst, 3)}"
+          f", of those with 2 <= b/a <= 3: "
+          f"{worst_mid if worst_mid is None else round(worst_mid, 3)}"
+          + (f" (rho = {rho:.4g}: glass_error_constant = {const:.3g})" if gii else
+             f" (ELASTIC_BOUNDARY_ERROR = {const})"))
+    opts = "" if not gii else (" --scene GII" + ("" if args.height is None else
+                                                 f" --height {args.height:g}")
+                               + ("" if args.glass == "adhered" else f" --glass {args.glass}"))
+    opts += "" if args.E_gel == 1e4 else f" --E-gel {args.E_gel:g}"
+    out = {"command": "python benchmarks/bench_far_field.py" + opts
            + (" --smoke" if args.smoke else ""), "scene": args.scene,
            "height_um": (0.5 * args.extent if args.height is None else args.height) if gii
-           else None,
+           else None, "glass": args.glass if gii else None, "E_gel_Pa": args.E_gel,
+           "reference": "the whole gel moving" if gii else "the elastic boundary at the largest b",
            "a_um": a, "extent_um": args.extent, "rows": rows, "fit_C": fit,
-           "ELASTIC_BOUNDARY_ERROR": ELASTIC_BOUNDARY_ERROR,
+           "worst_error_times_ratio_cubed": worst,
+           "worst_error_times_ratio_cubed_2_to_3": worst_mid, "rho": rho,
+           ("glass_error_constant" if gii else "ELASTIC_BOUNDARY_ERROR"): const,
            "wall_s": time.perf_counter() - t0}
+    name = "far_field-gii" if gii else "far_field"
     path = pathlib.Path(args.output or pathlib.Path(__file__).parent / "results" / (
-        ("far_field-gii" if gii else "far_field") + ("-smoke.json" if args.smoke else ".json")))
+        name + ("-smoke.json" if args.smoke else ".json")))
     path.parent.mkdir(exist_ok=True)
     path.write_text(json.dumps(out, indent=1))
     print("wrote", path)

@@ -96,9 +96,10 @@ def child(scene, G, repeats):
     row["peak_rss_mb"] = rss_mb()
     row["rss_growth_mb"] = rss_mb() - base
     # after the memory figures, which are those of the one scene: the scene as
-    # the examples run it, the far field held (G-II) or replaced by springs
-    # (G-I) beyond the radius of a 5 % confinement error (the scene applies
-    # it), so that the terms run over the moving gel only
+    # the examples run it, the far field replaced by springs beyond the
+    # radius of a 5 % confinement error (the scene applies it; in a G-II
+    # slab thinner than twice that radius the whole gel moves), so that the
+    # terms run over the moving gel only
     dyn = atoms = calc = None  # the first scene freed
     af = fn(seed=0, gel_extent=ext, far_field=0.05)
     cf = af.calc

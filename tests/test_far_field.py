@@ -505,16 +505,42 @@ def test_properties_without_atoms_use_the_last_atoms(gi):
 
 
 def test_glass_elastic_error_law_and_its_radius():
-    """On the glass (G-II) the elastic boundary's constant is
-    ELASTIC_BOUNDARY_ERROR_GLASS; the fixed and free surfaces keep the
-    thick-shell law."""
-    from asefilm.gel import ELASTIC_BOUNDARY_ERROR_GLASS as C
-    b = frozen_radius(1.0, 0.05, boundary="elastic", glass=True)
+    """On the glass (G-II) the elastic boundary's constant is the measured
+    table's, interpolated in the glass-to-gel stiffness ratio (largest for a
+    bottom free of the glass, never below the bulk's), and the fixed
+    surface's error is the thick-shell law's times glass_fixed_factor;
+    frozen_radius inverts both; the free surface keeps the law."""
+    from asefilm.gel import (ELASTIC_BOUNDARY_ERROR, GLASS_ERROR_TABLE, glass_error_constant,
+                             glass_fixed_factor)
+    for rho, C, F in GLASS_ERROR_TABLE:
+        assert glass_error_constant(rho) == C and glass_fixed_factor(rho) == F
+    rhos = [t[0] for t in GLASS_ERROR_TABLE]
+    mid = 0.5 * (rhos[1] + rhos[2])
+    assert glass_error_constant(mid) == pytest.approx(
+        0.5 * (GLASS_ERROR_TABLE[1][1] + GLASS_ERROR_TABLE[2][1]))
+    assert glass_error_constant(None) == GLASS_ERROR_TABLE[0][1]
+    assert glass_error_constant(1e9) == GLASS_ERROR_TABLE[-1][1]
+    Cs = [t[1] for t in GLASS_ERROR_TABLE]
+    assert Cs == sorted(Cs, reverse=True) and Cs[-1] >= ELASTIC_BOUNDARY_ERROR
+    Fs = [t[2] for t in GLASS_ERROR_TABLE]
+    assert Fs == sorted(Fs, reverse=True) and Fs[-1] >= 1.0
+    with pytest.raises(ValueError, match="rho"):
+        glass_error_constant(-1.0)
+    rho = 0.436  # the default glass under a 10 kPa gel
+    C = glass_error_constant(rho)
+    b = frozen_radius(1.0, 0.05, boundary="elastic", glass=True, rho=rho)
     assert b == pytest.approx((C / 0.05) ** (1 / 3), rel=1e-12)
-    assert confinement_error(1.0, b, boundary="elastic", glass=True) == pytest.approx(0.05)
+    assert confinement_error(1.0, b, boundary="elastic", glass=True,
+                             rho=rho) == pytest.approx(0.05)
     assert b > frozen_radius(1.0, 0.05, boundary="elastic")
-    assert frozen_radius(1.0, 0.05, glass=True) == frozen_radius(1.0, 0.05)
-    assert confinement_error(1.0, 3.0, glass=True) == confinement_error(1.0, 3.0)
+    assert frozen_radius(1.0, 0.05, boundary="elastic", glass=True) > b  # free bottom
+    bf = frozen_radius(1.0, 0.05, glass=True, rho=rho)
+    assert confinement_error(1.0, bf, glass=True, rho=rho) == pytest.approx(0.05, rel=1e-12)
+    assert bf > frozen_radius(1.0, 0.05)
+    assert confinement_error(1.0, 3.0, glass=True, rho=rho) == pytest.approx(
+        glass_fixed_factor(rho) * confinement_error(1.0, 3.0), rel=1e-12)
+    assert confinement_error(1.0, 3.0, boundary="free", glass=True) == \
+        confinement_error(1.0, 3.0, boundary="free")
 
 
 def _slab_compliances(b, extent=(26.0, 26.0, 14.0), a=2.5):
@@ -530,16 +556,14 @@ def _slab_compliances(b, extent=(26.0, 26.0, 14.0), a=2.5):
 
 
 def test_glass_elastic_boundary_gives_the_whole_slab_at_twice_the_radius():
-    """A loaded half ball on the glass (a = 2.5 um) in a 14 um slab: with
-    the springs at b = 2 a (h/b = 2.8) the compliances are those of the whole
-    slab moving within the measured bound ELASTIC_BOUNDARY_ERROR_GLASS
-    (a/b)^3 = 6.9 % (measured: -3.2, -3.3, +6.3 % for the isotropic,
-    axisymmetric and shear loads); held fixed at 2 a the gel is 14-24 %
-    too stiff."""
-    from asefilm.gel import ELASTIC_BOUNDARY_ERROR_GLASS as C
+    """A loaded half ball on the glass (a = 2.5 um) in a 14 um slab of a
+    10 kPa gel: with the springs at b = 2 a (h/b = 2.8) the compliances are
+    those of the whole slab moving within 6.9 % = 0.55 (a/b)^3, the bound
+    of glass_error_constant there (measured: -3.2, -3.3, +6.3 % for the
+    isotropic, axisymmetric and shear loads); held fixed at 2 a the gel is
+    14-24 % too stiff."""
     el, fx = _slab_compliances(5.0)
-    bound = C * 0.5 ** 3
-    assert np.all(np.abs(el) <= bound), el
+    assert np.all(np.abs(el) <= 0.069), el  # 0.55 (a/b)^3
     assert np.all(fx < -0.12), fx
     assert np.all(np.abs(el) < 0.5 * np.abs(fx))
 
@@ -553,6 +577,7 @@ def test_glass_region_centres_on_the_footprint_and_releases_a_thin_slab():
                               far_field=0.05)
     reg = thick.calc.active_region
     assert reg.glass and reg.boundary == "elastic"
+    assert reg.rho == pytest.approx(0.436, rel=0.01)  # 4,360 pN/um over 10 kPa x 1 um
     np.testing.assert_array_equal(reg.centre, [0.0, 0.0, 0.0])
     assert not reg.released_all and reg.radius <= 0.5 * reg.height
     assert len(thick.calc.gel_boundary.index) > 0
@@ -567,6 +592,41 @@ def test_glass_region_centres_on_the_footprint_and_releases_a_thin_slab():
     assert len(thin.calc.gel_boundary.index) == 0
     assert reg.error(thin) == 0.0
     assert reg.update(thin) is False  # nothing left to release
+
+
+def test_glass_region_outgrowing_half_the_height_releases_everything_once():
+    """A region on the glass that held part of the gel (with springs, the
+    cells in contact moving) releases all of it, once, when the biofilm
+    outgrows half the gel's height; the released shell starts on the far
+    field of the old surface and the forces stay finite."""
+    atoms = scenes.sandwiched(seed=0, gel_extent=(16.0, 16.0, 16.0), E_gel=1e4,
+                              far_field=0.05)
+    reg = atoms.calc.active_region
+    G = atoms.calc.gel.n_particles
+    b0 = reg.radius
+    assert b0 < 8.0 and not reg.released_all and len(atoms.calc.gel_boundary.index)
+    dyn = ImplicitDynamics(atoms, 30.0, seed=0, ftol=1.0, maxiter=200, growth_speedup=1e3)
+    dyn.run(3)  # the springs' spheres move
+    moved = atoms.positions[atoms.calc.gel_boundary.index] - atoms.calc.gel_boundary.rest
+    assert np.abs(moved).max() > 0
+    true_radius = reg.biofilm_radius
+    reg.biofilm_radius = lambda a: 4.0  # 2.2 x 4 um > 8 um, half the height
+    try:
+        with pytest.warns(UserWarning, match="whole gel"):
+            assert reg.update(atoms) is True
+        assert reg.released_all and math.isinf(reg.radius)
+        np.testing.assert_array_equal(atoms.arrays["anchored"][:G], reg.base)
+        assert len(atoms.calc.gel_boundary.index) == 0
+        F = atoms.get_forces()
+        assert np.all(np.isfinite(F))
+        import warnings
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # no second warning
+            assert reg.update(atoms) is False
+    finally:
+        reg.biofilm_radius = true_radius
+    dyn.run(1)
+    assert np.all(np.isfinite(atoms.positions))
 
 
 def test_sandwiched_far_field_boundary_choices():
