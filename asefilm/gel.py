@@ -1109,11 +1109,14 @@ class ActiveRegion:
         if math.isinf(b) and not self.released_all:
             import warnings
             self.released_all = True
-            warnings.warn(f"ActiveRegion: the elastic far-field boundary on the glass needs "
-                          f"b <= {self.SLAB_FRACTION:g} x the gel's height "
-                          f"{self.height:.3g} um (a thick gel); the biofilm (radius "
-                          f"{self.biofilm_radius(atoms):.3g} um) needs more, so the whole gel "
-                          f"now moves", UserWarning, stacklevel=2)
+            a = self.biofilm_radius(atoms)
+            need = max(frozen_radius(a, self.tolerance, self.nu, self.boundary, self.glass,
+                                     self.rho), a + max(self.margin, 2.0 * self._R_gel))
+            warnings.warn(f"ActiveRegion: the elastic far-field boundary on the glass stands "
+                          f"for a thick gel, b <= {self.SLAB_FRACTION:g} x the gel's height "
+                          f"{self.height:.3g} um; the biofilm (radius {a:.3g} um) needs "
+                          f"b = {need:.3g} um, so the whole gel now moves (a thin slab is "
+                          f"solved whole)", UserWarning, stacklevel=2)
         self.radius = b
         release = self._order[:int(np.searchsorted(self._dsorted, b, side="right"))]
         keep = self.base[release]

@@ -4,6 +4,11 @@
 
 Writes runs/sandwiched-<E>Pa.h5 and runs/sandwiched-<E>Pa-final.xyz; analyse
 with ``asefilm analyze runs/sandwiched-300Pa.h5 --output DIR --substrate``.
+
+The default gel is a slab 10 um high (``--height``): thinner than the
+elastic far field on the glass stands for, so its whole gel moves (a warning
+says so); a gel at least ``2 max(2.2 a, a + 4.6 um)`` high keeps the far
+field's moving half ball (README "The far field on the glass").
 """
 from _common import grow, parser
 
