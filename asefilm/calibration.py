@@ -378,6 +378,8 @@ def far_field_compliance(atoms, boundary, b, a, loads=FAR_FIELD_LOADS, glass="ad
 
     from .gel import ActiveRegion
     from .gelsolve import GelOperator
+    if glass not in ("adhered", "free"):
+        raise ValueError(f"glass must be 'adhered' or 'free', got {glass!r}")
     calc = atoms.calc
     calc.gel_boundary = None
     calc._gel_parts = None
@@ -393,8 +395,6 @@ def far_field_compliance(atoms, boundary, b, a, loads=FAR_FIELD_LOADS, glass="ad
     # a tiny drag removes the zero modes of spheres left without bonds at the cut
     K = (op.G + 1e-9 * op.G.diagonal().mean() * sp.identity(op.G.shape[0])).tocsr()
     x = atoms.positions[moving]
-    if glass not in ("adhered", "free"):
-        raise ValueError(f"glass must be 'adhered' or 'free', got {glass!r}")
     on_glass = bool(getattr(calc.gel, "substrate", False))
     if on_glass and glass == "adhered":
         from .gel import glass_normal_stiffness

@@ -741,10 +741,13 @@ ELASTIC_BOUNDARY_ERROR = 0.25
 #: 2 <= b/a <= 3 (0.40 / 0.48 / 0.55 / 1.03 / 1.47 from 300 Pa to the free
 #: bottom; 0.504 for the smaller cavity of the test, a = 2.5 um, b = 2 a,
 #: 10 kPa).  ``F`` is the fixed rows' largest stiffness error over the law
-#: (over the loads, at b = 5 a where it is largest: 1.08 / 1.72 / 2.83 / 4.09
-#: / 5.2) raised by a fifth, as the whole box is itself held at its anchors
-#: (6.3 a) and so too stiff by about 0.5-0.9 % (the elastic rows at 4-5 a
-#: show it).  Softer glass, larger
+#: (over the loads and 1.5 <= b/a <= 5: 1.08 / 1.72 / 2.83 / 4.09 / 5.2, at
+#: 4 a for 300 Pa and at 5 a for the rest) raised by a fifth, as the whole
+#: box is itself held at its anchors (6.3 a) and so too stiff by about
+#: 0.5-0.9 % (the elastic rows at 4-5 a show it).  Both are measured to
+#: b = 5 a; a free bottom's ``F`` still grows there (1.7 at 2 a, 5.2 at 5 a),
+#: so the fixed surface's radius for 5 % beyond 5 a (100 kPa: 5.9 a; a free
+#: bottom: 6.4 a) is extrapolated.  Softer glass, larger
 #: errors: the springs stand for the gel's mirror image below a glass that
 #: holds it, and a free bottom's error decays slower than ``(a/b)^3``.
 GLASS_ERROR_TABLE = ((0.0, 1.6, 6.3), (0.0436, 1.1, 5.0), (0.145, 0.6, 3.5),
@@ -786,7 +789,6 @@ def glass_fixed_factor(rho=None):
     for the glass-to-gel stiffness ratio ``rho`` (:data:`GLASS_ERROR_TABLE`;
     None: the free bottom, the largest)."""
     return _glass_table(rho, 2)
-
 
 
 def confinement_error(a, b, nu=POISSON_RATIO, boundary="fixed", glass=False, rho=None):
@@ -849,7 +851,9 @@ def frozen_radius(a, tolerance, nu=POISSON_RATIO, boundary="fixed", glass=False,
     ``b = a (ELASTIC_BOUNDARY_ERROR/tol)^(1/3)``: 1.7 a for 5 %, 2.3 a for 2 %
     (below ``a`` for ``tol > 0.25``: :class:`ActiveRegion` keeps at least
     ``a + margin``); on the glass :func:`glass_error_constant`: 2.2 a for
-    5 % in a 10 kPa gel, 2.8 a at 100 kPa, 3.2 a for a free bottom.
+    5 % in a 10 kPa gel, 2.8 a at 100 kPa, 3.2 a for a free bottom, and the
+    fixed surface's ``tol`` divided by :func:`glass_fixed_factor` (4.5 a
+    for 5 % at 10 kPa).
     """
     tol = float(tolerance)
     if not (math.isfinite(tol) and tol > 0):
@@ -967,7 +971,7 @@ class ActiveRegion:
     of the nearest sphere of the old surface, and the solve relaxes the
     rest (a disturbance of the order of the boundary's error).
 
-    On the glass (a scene with the ``gel_substrate`` term, G-II) the region
+    On the glass (a G-II network, ``GelNetwork.substrate``) the region
     is the half ball around the founder's footprint on the glass (``centre``
     defaults to the cells' mean position projected onto ``z = 0``), and the
     elastic boundary's measured constant is :func:`glass_error_constant`
@@ -975,8 +979,9 @@ class ActiveRegion:
     in a 10 kPa gel, 2.8 a at 100 kPa) and the fixed surface's error is
     :func:`glass_fixed_factor` times the thick-shell law's.  Its
     springs stand for a thick gel: measured against the whole gel of a slab
-    of height ``h`` moving (a = 3.5 um, b = 2 a), the error is that of the
-    thick gel (4-5 %) for ``h >= 2 b`` and three times larger (15 %) at
+    of height ``h`` moving (a = 3.5 um, b = 2 a, 10 kPa), the error is
+    that of the thick gel (up to 5.4 %) for ``h >= 2 b`` and three times
+    larger (15 %) at
     ``h = 1.4 b``, where the gel above is a plate rather than a half-space.
     So once the required ``b`` exceeds :attr:`SLAB_FRACTION` ``h`` (``h``
     the height of the gel's top sphere) the whole gel is released (a
@@ -1043,9 +1048,14 @@ class ActiveRegion:
         #: ``E_gel R_gel`` (:func:`glass_error_constant`; None off the glass)
         self.rho = None
         if self.glass:
+            # the nominal modulus (a soft cylinder's softer gel would give a
+            # larger rho and so a smaller error constant: the nominal one is
+            # the conservative choice); without the gel-substrate term the
+            # glass holds nothing
             gp = net.params
+            held = "gel_substrate" in getattr(atoms.calc, "terms", ())
             self.rho = glass_normal_stiffness(atoms.calc.params, gp.R_gel) / (
-                gp.E_gel * gp.R_gel)
+                gp.E_gel * gp.R_gel) if held else 0.0
         #: whether the whole gel was released (an elastic boundary on the glass
         #: that outgrew the gel's height, above)
         self.released_all = False
@@ -1086,11 +1096,12 @@ class ActiveRegion:
         b = max(frozen_radius(a, self.tolerance, self.nu, self.boundary, self.glass, self.rho),
                 a + margin, 1.0)
         k = math.ceil(math.log(b) / math.log(self.ratio) - 1e-12)
-        b = self.ratio ** k
-        if (self.boundary == "elastic" and self.height is not None
-                and b > self.SLAB_FRACTION * self.height):
-            return math.inf  # a slab, not a half-space: the whole gel moves
-        return b
+        if self.boundary == "elastic" and self.height is not None:
+            cap = self.SLAB_FRACTION * self.height
+            if b > cap:
+                return math.inf  # a slab, not a half-space: the whole gel moves
+            return min(self.ratio ** k, cap)  # the grid, but never past the cap
+        return self.ratio ** k
 
     def update(self, atoms, radius=None) -> bool:
         """Release the gel within the required radius (at least ``radius`` um,

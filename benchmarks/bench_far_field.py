@@ -16,8 +16,12 @@ rounds up.
 ``--scene GII`` does the same for a half ball vacated on the glass of a
 G-II scene (:func:`asefilm.scenes.sandwiched`) under a gel slab (``--height``,
 default half the cube's side), the bottom layer of the gel held by the
-glass's normal stiffness (the gel slides along the glass; see
-:func:`asefilm.calibration.far_field_compliance`).
+glass's normal stiffness (``--glass adhered``, default) or free of it
+(``--glass free``; the gel slides along the glass either way, see
+:func:`asefilm.calibration.far_field_compliance`), at the modulus
+``--E-gel``; its reference is the whole gel moving, its fit takes the rows
+up to 3 a, and it prints the worst ``|error| (b/a)^3`` of the rows with
+2 <= b/a <= 3, which :data:`asefilm.gel.GLASS_ERROR_TABLE` rounds up.
 
 Run ``python benchmarks/bench_far_field.py`` (a = 3.5 um in a 44 um cube,
 b/a = 1.5 .. 5, about 5 minutes), ``--scene GII`` (about 2 minutes) or
@@ -104,8 +108,11 @@ def main(argv=None):
     el = [r for r in rows if r["boundary"] == "elastic"]
     if not gii:
         el = el[:-1]  # the last is the reference
-    if len(el) >= 2:
-        r1, r2 = el[-2], el[-1]
+    # the fit: the two largest b below the reference (G-II: at most 3 a, as
+    # beyond, the rows show the reference box's own stiffness)
+    efit = el if not gii else [r for r in el if r["b_over_a"] <= 3.0]
+    if len(efit) >= 2:
+        r1, r2 = efit[-2], efit[-1]
         for k in LOADS:
             # c(b) = c_inf (1 + C x), x = (a/b)^3, from the two largest b below the reference
             x1, x2 = r1["b_over_a"] ** -3, r2["b_over_a"] ** -3

@@ -64,8 +64,8 @@ def parser(description, cells=60, gel_extent=16.0, speedup=1e3, with_moduli=True
     ap.add_argument("--far-field", type=float, default=0.05,
                     help="gel scenes: confinement-error bound of the far field "
                          "(asefilm.gel.ActiveRegion; the gel beyond its radius is not "
-                         "evaluated: springs stand in for it in G-I, it is held fixed in "
-                         "G-II); 0: all the gel moves")
+                         "evaluated, springs stand in for it; a G-II slab thinner than "
+                         "twice that radius moves whole); 0: all the gel moves")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--report", type=report_every, default=20,
                     help="print a progress line every this many cells (0: none)")

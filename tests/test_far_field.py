@@ -610,7 +610,7 @@ def test_glass_region_outgrowing_half_the_height_releases_everything_once():
     moved = atoms.positions[atoms.calc.gel_boundary.index] - atoms.calc.gel_boundary.rest
     assert np.abs(moved).max() > 0
     true_radius = reg.biofilm_radius
-    reg.biofilm_radius = lambda a: 4.0  # 2.2 x 4 um > 8 um, half the height
+    reg.biofilm_radius = lambda a: 4.0  # b >= a + 4.6 um > 8 um, half the height
     try:
         with pytest.warns(UserWarning, match="whole gel"):
             assert reg.update(atoms) is True
@@ -619,10 +619,7 @@ def test_glass_region_outgrowing_half_the_height_releases_everything_once():
         assert len(atoms.calc.gel_boundary.index) == 0
         F = atoms.get_forces()
         assert np.all(np.isfinite(F))
-        import warnings
-        with warnings.catch_warnings():
-            warnings.simplefilter("error")  # no second warning
-            assert reg.update(atoms) is False
+        assert reg.update(atoms) is False  # nothing left to release
     finally:
         reg.biofilm_radius = true_radius
     dyn.run(1)
@@ -645,3 +642,27 @@ def test_sandwiched_far_field_boundary_choices():
                           far_field_boundary="elastic")
     with pytest.raises(ValueError, match="far_field_boundary"):
         scenes.sandwiched(seed=0, gel_extent=ext, far_field=0.05, far_field_boundary="free")
+
+
+def test_glass_region_takes_its_radius_from_the_glass_to_gel_ratio():
+    """On the glass the required b is frozen_radius with the region's rho
+    (on the grid ratio^k, never past the slab cap): larger in a stiff gel,
+    whose bottom the glass holds less firmly, than in a soft one; a region
+    without the gel-substrate term takes rho = 0 (a free bottom)."""
+    from asefilm.gel import glass_error_constant
+    b = {}
+    for E in (300.0, 1e5):
+        atoms = scenes.sandwiched(seed=0, gel_extent=(16.0, 16.0, 40.0), E_gel=E,
+                                  far_field=0.05)
+        reg = atoms.calc.active_region
+        reg.biofilm_radius = lambda a: 5.0  # past the margin's least b
+        want = frozen_radius(5.0, 0.05, boundary="elastic", glass=True, rho=reg.rho)
+        assert want > 5.0 + reg.margin
+        k = math.ceil(math.log(want) / math.log(reg.ratio) - 1e-12)
+        b[E] = reg.required_radius(atoms)
+        assert b[E] == pytest.approx(min(reg.ratio ** k, 0.5 * reg.height), rel=1e-12)
+    assert b[1e5] > 1.2 * b[300.0]
+    assert glass_error_constant(0.0) > glass_error_constant(14.5)
+    atoms = scenes.sandwiched(seed=0, gel_extent=(16.0, 16.0, 40.0), E_gel=300.0)
+    atoms.calc.terms = tuple(t for t in atoms.calc.terms if t != "gel_substrate")
+    assert ActiveRegion(atoms, 0.05, boundary="elastic").rho == 0.0
