@@ -46,6 +46,10 @@ __all__ = ["GelOperator", "COARSE_SPACING", "gel_gn_terms", "spd_lu"]
 #: coarse grid spacing in gel spacings (measured, see ImplicitDynamics)
 COARSE_SPACING = 3.0
 
+#: bond angles per chunk when :class:`GelOperator` assembles their
+#: Gauss-Newton terms (memory: 81 COO entries of 24 bytes per angle)
+ANGLE_CHUNK = 25_000
+
 
 def outer_coo(terms, k, rows, cols, vals):
     """Append the COO entries of ``sum_c k_c J_c J_c^T``.
@@ -189,7 +193,25 @@ class GelOperator:
         near = np.zeros(n, bool)
         near[self.spheres] = True
         rows, cols, vals = [], [], []
-        gel_gn_terms(net, x, loc, near, rows, cols, vals, bonds=bonds, angles=angles)
+        n3 = 3 * ng
+        G = sp.csr_matrix((n3, n3))
+        gel_gn_terms(net, x, loc, near, rows, cols, vals, bonds=bonds, angles=False)
+        if angles and len(net.angles):
+            # the angles in chunks, each summed into G at once: their COO
+            # entries (81 per angle, most of them duplicates) would otherwise
+            # all be held together (27 million for 12,000 spheres, 2 GB)
+            from types import SimpleNamespace
+            ka = np.broadcast_to(np.asarray(net.k_angle, float), (len(net.angles),))
+            for a0 in range(0, len(net.angles), ANGLE_CHUNK):
+                part = SimpleNamespace(bonds=np.zeros((0, 2), np.int64), k_bond=np.zeros(0),
+                                       angles=net.angles[a0:a0 + ANGLE_CHUNK],
+                                       k_angle=ka[a0:a0 + ANGLE_CHUNK])
+                r, c, v = [], [], []
+                gel_gn_terms(part, x, loc, near, r, c, v, bonds=False, angles=True)
+                if r:
+                    G = G + sp.csr_matrix((np.concatenate(v), (np.concatenate(r),
+                                                               np.concatenate(c))),
+                                          shape=(n3, n3))
         if springs is not None:
             si, sk = (np.asarray(v) for v in springs)
             ok = loc[si] >= 0
@@ -198,11 +220,10 @@ class GelOperator:
                 cols.append(loc[si[ok]] + a)
                 vals.append(np.asarray(sk[ok], float))
         if rows:
-            G = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows),
-                                                      np.concatenate(cols))),
-                              shape=(3 * ng, 3 * ng))
-        else:
-            G = sp.csr_matrix((3 * ng, 3 * ng))
+            G = G + sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows),
+                                                          np.concatenate(cols))),
+                                  shape=(n3, n3))
+        G = sp.csr_matrix(G)
         G.sum_duplicates()
         self.G = G
         # 3x3 diagonal blocks of the elastic part

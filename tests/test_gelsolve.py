@@ -44,6 +44,35 @@ def test_gel_operator_is_the_hessian_of_the_stress_free_network(angles):
         np.testing.assert_allclose(G[:, c], fd, rtol=0, atol=1e-6 * np.abs(G).max())
 
 
+def test_gel_operator_assembles_the_angles_in_chunks_as_in_one_pass(monkeypatch):
+    """The angles' Gauss-Newton terms summed chunk by chunk (ANGLE_CHUNK,
+    here forced to 500 so that the network's thousands of angles take many
+    chunks) give the operator of one pass over them all, to round-off."""
+    import scipy.sparse as sp
+
+    import asefilm.gelsolve as gs
+    atoms = gel_only()
+    gel = atoms.calc.gel
+    moving = np.flatnonzero((atoms.arrays["species"] == GEL) & ~atoms.arrays["anchored"])
+    one = GelOperator(gel, atoms.positions, moving, drag=1.0, angles=True).G
+    monkeypatch.setattr(gs, "ANGLE_CHUNK", 500)
+    assert len(gel.angles) > 10 * 500
+    many = GelOperator(gel, atoms.positions, moving, drag=1.0, angles=True).G
+    n = len(atoms)
+    loc = np.full(n, -1)
+    loc[moving] = 3 * np.arange(len(moving))
+    near = np.zeros(n, bool)
+    near[moving] = True
+    r, c, v = [], [], []
+    gs.gel_gn_terms(gel, atoms.positions, loc, near, r, c, v, bonds=True, angles=True)
+    ref = sp.csr_matrix((np.concatenate(v), (np.concatenate(r), np.concatenate(c))),
+                        shape=one.shape)
+    scale = abs(ref).max()
+    for G in (one, many):
+        assert abs(G - ref).max() <= 1e-13 * scale
+    assert abs(many - one).max() <= 1e-13 * scale and many.nnz == ref.nnz
+
+
 def test_coarse_space_reproduces_linear_displacements():
     """Trilinear interpolation is exact for affine fields, so the coarse
     space holds every rigid translation and every uniform strain."""
