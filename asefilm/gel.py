@@ -1085,16 +1085,19 @@ class ActiveRegion:
         tip = np.maximum(np.sqrt(((x + hu) ** 2).sum(1)), np.sqrt(((x - hu) ** 2).sum(1)))
         return float((tip + atoms.arrays["radius"][cells]).max())
 
-    def required_radius(self, atoms) -> float:
-        """``b`` (um) for the current cells, on the grid ``ratio^k``."""
-        a = self.biofilm_radius(atoms)
+    def _least_radius(self, a) -> float:
+        """The least ``b`` (um) for a biofilm of radius ``a``, before the grid."""
         margin = self.margin
         if self.boundary == "elastic":
             # the calculator lists no contact with the exterior: keep it out of
             # reach of every cell (a sphere touching a tip has its centre within R_gel)
             margin = max(margin, 2.0 * self._R_gel)
-        b = max(frozen_radius(a, self.tolerance, self.nu, self.boundary, self.glass, self.rho),
-                a + margin, 1.0)
+        return max(frozen_radius(a, self.tolerance, self.nu, self.boundary, self.glass, self.rho),
+                   a + margin, 1.0)
+
+    def required_radius(self, atoms) -> float:
+        """``b`` (um) for the current cells, on the grid ``ratio^k``."""
+        b = self._least_radius(self.biofilm_radius(atoms))
         k = math.ceil(math.log(b) / math.log(self.ratio) - 1e-12)
         if self.boundary == "elastic" and self.height is not None:
             cap = self.SLAB_FRACTION * self.height
@@ -1121,8 +1124,7 @@ class ActiveRegion:
             import warnings
             self.released_all = True
             a = self.biofilm_radius(atoms)
-            need = max(frozen_radius(a, self.tolerance, self.nu, self.boundary, self.glass,
-                                     self.rho), a + max(self.margin, 2.0 * self._R_gel))
+            need = self._least_radius(a)
             warnings.warn(f"ActiveRegion: the elastic far-field boundary on the glass stands "
                           f"for a thick gel, b <= {self.SLAB_FRACTION:g} x the gel's height "
                           f"{self.height:.3g} um; the biofilm (radius {a:.3g} um) needs "

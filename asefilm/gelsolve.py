@@ -223,7 +223,6 @@ class GelOperator:
             G = G + sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows),
                                                           np.concatenate(cols))),
                                   shape=(n3, n3))
-        G = sp.csr_matrix(G)
         G.sum_duplicates()
         self.G = G
         # 3x3 diagonal blocks of the elastic part

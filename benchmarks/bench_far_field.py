@@ -40,8 +40,8 @@ import time
 from asefilm import scenes
 from asefilm.calibration import FAR_FIELD_LOADS as LOADS
 from asefilm.calibration import far_field_compliance as compliance
-from asefilm.gel import (ELASTIC_BOUNDARY_ERROR, GelParameters, confinement_error,
-                         glass_error_constant, glass_normal_stiffness)
+from asefilm.gel import (ELASTIC_BOUNDARY_ERROR, ActiveRegion, GelParameters,
+                         confinement_error, glass_error_constant)
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -125,17 +125,16 @@ def main(argv=None):
         q = "  -  " if r["b_over_a"] is None else f"{r['b_over_a']:5.2f}"
         print(f"{q} {r['boundary']:>9} {r['moving']:7d} "
               + " ".join(f"{100 * r[f'error_{k}']:12.2f}%" for k in LOADS) + f" {lf:>11}")
-    worst = max(abs(r[f"error_{k}"]) * r["b_over_a"] ** 3 for r in el for k in LOADS) \
-        if el else None
-    rho = None
-    if gii:
-        gp = atoms.calc.gel.params
-        rho = 0.0 if args.glass == "free" else \
-            glass_normal_stiffness(atoms.calc.params, gp.R_gel) / (gp.E_gel * gp.R_gel)
+    def worst_of(rs):  # the largest |error| (b/a)^3 over the rows and loads
+        return max(abs(r[f"error_{k}"]) * r["b_over_a"] ** 3 for r in rs for k in LOADS) \
+            if rs else None
+
+    worst = worst_of(el)
+    # the region's own ratio (a free bottom: 0)
+    rho = (0.0 if args.glass == "free" else
+           ActiveRegion(atoms, 0.5, centre=(0.0, 0.0, 0.0)).rho) if gii else None
     const = glass_error_constant(rho) if gii else ELASTIC_BOUNDARY_ERROR
-    mid = [r for r in el if 2.0 <= r["b_over_a"] <= 3.0]
-    worst_mid = max(abs(r[f"error_{k}"]) * r["b_over_a"] ** 3 for r in mid for k in LOADS) \
-        if mid else None
+    worst_mid = worst_of([r for r in el if 2.0 <= r["b_over_a"] <= 3.0])
     print("fitted C of error = C (a/b)^3, elastic:", {k: round(v, 3) for k, v in fit.items()},
           f"; worst |error| (b/a)^3 of an elastic row: {worst if worst is None else round(worst, 3)}"
           f", of those with 2 <= b/a <= 3: "
