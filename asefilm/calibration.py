@@ -397,10 +397,10 @@ def far_field_compliance(atoms, boundary, b, a, loads=FAR_FIELD_LOADS, glass="ad
     x = atoms.positions[moving]
     on_glass = bool(getattr(calc.gel, "substrate", False))
     if on_glass and glass == "adhered":
-        from .gel import glass_normal_stiffness
+        from .gel import BOTTOM_LAYER, glass_normal_stiffness
         gp = calc.gel.params
         kz = glass_normal_stiffness(calc.params, gp.R_gel)
-        bottom = x[:, 2] < gp.R_gel + 0.25 * gp.spacing
+        bottom = x[:, 2] < gp.R_gel + BOTTOM_LAYER * gp.spacing
         zz = np.zeros(3 * len(x))
         zz[3 * np.flatnonzero(bottom) + 2] = kz
         K = (K + sp.diags(zz)).tocsr()

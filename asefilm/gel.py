@@ -63,7 +63,8 @@ __all__ = ["GelParameters", "GelNetwork", "Cylinder", "prepare_gel",
            "PACKING_FRACTION", "PACKING_STEPS", "ActiveRegion", "confinement_error",
            "frozen_radius", "POISSON_RATIO", "ElasticBoundary", "ELASTIC_BOUNDARY_ERROR",
            "GLASS_ERROR_TABLE", "glass_error_constant",
-           "glass_fixed_factor", "glass_normal_stiffness"]
+           "glass_fixed_factor", "glass_normal_stiffness", "glass_equilibrium_overlap",
+           "BOTTOM_LAYER"]
 
 #: Poisson's ratio of the prepared network (measured, README calibration table)
 POISSON_RATIO = 0.22
@@ -74,6 +75,10 @@ PACKING_FRACTION = 0.70
 PACKING_STEPS = 60
 #: most particles :func:`prepare_gel` makes (about 3 GB of topology)
 MAX_PARTICLES = 20_000_000
+#: on the glass, the particles whose centres lie within this many spacings
+#: above ``z = R_gel`` form the bottom layer that :func:`prepare_gel` puts
+#: in contact with the glass (``glass_overlap``)
+BOTTOM_LAYER = 0.25
 
 #: Measured Young's modulus per unit bond stiffness, in the dimensionless
 #: form ``c = E spacing / k_r`` (so ``E = c k_r / spacing``), and Poisson's
@@ -534,7 +539,8 @@ def _extent(extent, params):
 
 def prepare_gel(params: GelParameters | None = None, extent=(20.0, 20.0, 20.0), *, seed,
                 vacate_center=(0.0, 0.0, 0.0), vacate_radius=None, shape="sphere",
-                substrate=False, anchor_width=None, k_r=None) -> GelNetwork:
+                substrate=False, anchor_width=None, k_r=None,
+                glass_overlap=None) -> GelNetwork:
     """An amorphous, stress-free gel network filling a box (see module docstring).
 
     Parameters
@@ -544,7 +550,8 @@ def prepare_gel(params: GelParameters | None = None, extent=(20.0, 20.0, 20.0), 
     extent : (3,) array_like, um
         Box ``(Lx, Ly, Lz)``, centred on the origin; with ``substrate`` the
         box spans ``0 <= z <= Lz`` and particle centres ``R_gel <= z <= Lz``
-        (no overlap with the substrate plane z = 0). Each side at least
+        (no overlap with the substrate plane z = 0, unless ``glass_overlap``
+        puts the bottom layer in contact with it). Each side at least
         ``4 spacing``.
     seed : int
         Seed of the generator; the same seed gives the same network, bit for bit.
@@ -565,6 +572,17 @@ def prepare_gel(params: GelParameters | None = None, extent=(20.0, 20.0, 20.0), 
     k_r : float, pN/um, optional
         Bond stiffness; default ``params.k_r`` (from ``E_gel`` and the stored
         calibration).  ``k_zeta`` follows as ``k_zeta_ratio k_r spacing^2``.
+    glass_overlap : float, um, optional
+        With ``substrate``: the particles of the bottom layer (centres
+        within :data:`BOTTOM_LAYER` spacings above ``z = R_gel``) are placed
+        at ``z = R_gel - glass_overlap``, in contact with the glass, before
+        the bonds are made (so the network is stress-free there too): a gel
+        adhered to the glass, as G-II needs.  At the adhesive equilibrium
+        (:func:`glass_equilibrium_overlap`, what
+        :func:`asefilm.scenes.sandwiched` passes) the glass exerts no force
+        on them.  Without it (None) no particle touches the glass, so neither
+        the gel-substrate contact nor its adhesion acts until one is pressed
+        onto it.  In ``[0, R_gel)``.
 
     Returns
     -------
@@ -595,6 +613,14 @@ def prepare_gel(params: GelParameters | None = None, extent=(20.0, 20.0, 20.0), 
     if c.shape != (3,) or not np.all(np.isfinite(c)) or np.any(c < lo) or np.any(c > hi):
         raise ValueError(f"vacate_center = {vacate_center!r} um must be a point inside the box "
                          f"{lo.tolist()} .. {hi.tolist()}")
+    if glass_overlap is not None:
+        go = float(glass_overlap)
+        if not substrate:
+            raise ValueError("glass_overlap places the bottom layer on the glass: it needs "
+                             "substrate=True")
+        if not (math.isfinite(go) and 0.0 <= go < params.R_gel):
+            raise ValueError(f"glass_overlap = {glass_overlap!r} um must be in [0, R_gel = "
+                             f"{params.R_gel:g}) um")
     aw = params.anchor_width if anchor_width is None else float(anchor_width)
     if not (math.isfinite(aw) and 0.0 <= aw < 0.5 * min(e[0], e[1])):
         raise ValueError(f"anchor_width = {anchor_width!r} um must be in "
@@ -629,6 +655,9 @@ def prepare_gel(params: GelParameters | None = None, extent=(20.0, 20.0, 20.0), 
     d0 = params.packing_diameter
     relax_soft_spheres(x, box, d0, 0.5 * d0, PACKING_STEPS)
     x += base
+    if substrate and glass_overlap is not None:
+        # the bottom layer flat on the glass, at the given overlap
+        x[x[:, 2] < params.R_gel + BOTTOM_LAYER * params.spacing, 2] = params.R_gel - go
     if rv > 0:
         r2 = np.sum((x - c) ** 2, axis=1)
         gone = r2 < rv * rv
@@ -754,19 +783,28 @@ GLASS_ERROR_TABLE = ((0.0, 1.6, 6.3), (0.0436, 1.1, 5.0), (0.145, 0.6, 3.5),
                      (0.436, 0.55, 2.1), (14.5, 0.45, 1.3))
 
 
-def glass_normal_stiffness(params, R_gel):
-    """The glass's normal stiffness (pN/um) on a gel sphere of radius
-    ``R_gel`` (um) at the adhesive equilibrium of the gel-substrate energy
+def glass_equilibrium_overlap(params, R_gel):
+    """The overlap ``delta*`` (um) of a gel sphere of radius ``R_gel`` (um)
+    with the glass at the adhesive equilibrium of the gel-substrate energy
     ``E1 R_gel^(1/2) delta^(5/2) - Sigma1 pi R_gel delta`` (``params``: the
-    model's :class:`~asefilm.parameters.Parameters`): ``(15/4) E1
-    R_gel^(1/2) delta*^(1/2)`` with ``(5/2) E1 R_gel^(1/2) delta*^(3/2) = pi
-    Sigma1 R_gel``; 0 without contact stiffness or adhesion."""
+    model's :class:`~asefilm.parameters.Parameters`), where no force acts:
+    ``(5/2) E1 R_gel^(1/2) delta*^(3/2) = pi Sigma1 R_gel`` (0.054 um at the
+    defaults); 0 without contact stiffness or adhesion."""
     E1, S1 = float(params.E1), float(params.Sigma1)
     if not (E1 > 0 and S1 > 0):
         return 0.0
-    sR = math.sqrt(R_gel)
-    dstar = (math.pi * S1 * R_gel / (2.5 * E1 * sR)) ** (2.0 / 3.0)
-    return 3.75 * E1 * sR * math.sqrt(dstar)
+    return (math.pi * S1 * R_gel / (2.5 * E1 * math.sqrt(R_gel))) ** (2.0 / 3.0)
+
+
+def glass_normal_stiffness(params, R_gel):
+    """The glass's normal stiffness (pN/um) on a gel sphere of radius
+    ``R_gel`` (um) at the adhesive equilibrium
+    (:func:`glass_equilibrium_overlap`): ``(15/4) E1 R_gel^(1/2)
+    delta*^(1/2)``; 0 without contact stiffness or adhesion."""
+    dstar = glass_equilibrium_overlap(params, R_gel)
+    if not dstar > 0:
+        return 0.0
+    return 3.75 * float(params.E1) * math.sqrt(R_gel) * math.sqrt(dstar)
 
 
 def _glass_table(rho, col):

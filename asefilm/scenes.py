@@ -157,7 +157,7 @@ def _extent3(gel_extent, name="gel_extent"):
 
 def _gel_scene(params, gel_params, seed, gel_extent, substrate, soft_cylinder, skin,
                knockout, E_gel):
-    from .gel import Cylinder, GelParameters, prepare_gel
+    from .gel import Cylinder, GelParameters, glass_equilibrium_overlap, prepare_gel
     params = _params(params)
     seed = _seed(seed)
     gp = GelParameters() if gel_params is None else gel_params
@@ -180,8 +180,13 @@ def _gel_scene(params, gel_params, seed, gel_extent, substrate, soft_cylinder, s
                          f"{vac:.3g} um) must lie inside the anchored boundary layer of width "
                          f"{gp.anchor_width} um; allowed: smallest lateral side > "
                          f"{2 * (vac + gp.anchor_width):.3g} um")
+    # G-II: the gel adhered to the glass, its bottom layer at the adhesive
+    # equilibrium (paper: "to mimic the experimental condition where the gel
+    # is adhered to the substrate")
     net = prepare_gel(gp, ext, seed=seed, vacate_center=(0.0, 0.0, 0.0), vacate_radius=vac,
-                      shape="hemisphere" if substrate else "sphere", substrate=substrate)
+                      shape="hemisphere" if substrate else "sphere", substrate=substrate,
+                      glass_overlap=glass_equilibrium_overlap(params, gp.R_gel)
+                      if substrate else None)
     if soft_cylinder is not None:
         factor = float(soft_cylinder[0] if np.ndim(soft_cylinder) else soft_cylinder)
         radius = float(soft_cylinder[1]) if np.ndim(soft_cylinder) else 20.0
@@ -261,7 +266,10 @@ def sandwiched(params: Parameters | None = None, *, seed=0, gel_extent=None, gel
 
     Terms: all six (cell-cell, cell-gel, gel network, cell-substrate,
     gel-substrate).  The gel fills ``0 <= z <= Lz`` above the substrate
-    with a hemisphere around the founder vacated.
+    with a hemisphere around the founder vacated, and is adhered to it: its
+    bottom layer lies on the glass at the adhesive equilibrium overlap
+    (:func:`asefilm.gel.glass_equilibrium_overlap`; ``glass_overlap`` of
+    :func:`asefilm.gel.prepare_gel`), force-free at the start.
 
     Parameters
     ----------

@@ -559,12 +559,13 @@ def test_glass_elastic_boundary_gives_the_whole_slab_at_twice_the_radius():
     """A loaded half ball on the glass (a = 2.5 um) in a 14 um slab of a
     10 kPa gel: with the springs at b = 2 a (h/b = 2.8) the compliances are
     those of the whole slab moving within 6.9 % = 0.55 (a/b)^3, the bound
-    of glass_error_constant there (measured: -3.2, -3.3, +6.3 % for the
-    isotropic, axisymmetric and shear loads); held fixed at 2 a the gel is
-    14-24 % too stiff."""
+    of glass_error_constant there (measured with the gel's bottom layer
+    adhered to the glass: -3.0, -4.4, +5.6 % for the isotropic,
+    axisymmetric and shear loads); held fixed at 2 a the gel is 11-24 % too
+    stiff, beyond that bound in every load."""
     el, fx = _slab_compliances(5.0)
     assert np.all(np.abs(el) <= 0.069), el  # 0.55 (a/b)^3
-    assert np.all(fx < -0.12), fx
+    assert np.all(fx < -0.069), fx
     assert np.all(np.abs(el) < 0.5 * np.abs(fx))
 
 

@@ -667,3 +667,24 @@ def test_network_argument_errors(block):
     with pytest.raises(ValueError, match="^" + re.escape(
             f"positions must have shape ({block.n_particles}, 3), got (2, 3)") + "$"):
         block.compute(np.zeros((2, 3)))
+
+
+def test_prepare_gel_glass_overlap_places_the_bottom_layer_on_the_glass():
+    from asefilm.gel import BOTTOM_LAYER
+    gp = GelParameters()
+    free = prepare_gel(gp, (10.0, 10.0, 8.0), seed=3, vacate_radius=0.0, substrate=True)
+    on = prepare_gel(gp, (10.0, 10.0, 8.0), seed=3, vacate_radius=0.0, substrate=True,
+                     glass_overlap=0.05)
+    zf, zo = free.positions[:, 2], on.positions[:, 2]
+    layer = zf < gp.R_gel + BOTTOM_LAYER * gp.spacing
+    assert zf.min() >= gp.R_gel and layer.any()
+    # the same packing; only the bottom layer moves, onto z = R_gel - overlap
+    assert np.array_equal(on.positions[~layer], free.positions[~layer])
+    assert np.allclose(zo[layer], gp.R_gel - 0.05, rtol=0, atol=1e-12)
+    # bonds made after the move: stress-free there too
+    assert abs(on.compute()["energy"]) < 1e-20
+    with pytest.raises(ValueError, match="glass_overlap.*substrate=True"):
+        prepare_gel(gp, (10.0, 10.0, 8.0), seed=3, glass_overlap=0.05)
+    for bad in (-0.01, gp.R_gel, float("nan")):
+        with pytest.raises(ValueError, match=r"glass_overlap = .* must be in \[0, R_gel"):
+            prepare_gel(gp, (10.0, 10.0, 8.0), seed=3, substrate=True, glass_overlap=bad)

@@ -144,7 +144,32 @@ def test_sandwiched_and_on_substrate_scenes():
     G = calc.gel.n_particles
     sp = atoms.arrays["species"]
     assert np.all(sp[:G] == GEL) and np.all(sp[G:] == CELL)
-    assert atoms.positions[:G, 2].min() >= calc.gel.params.R_gel - 1e-12
+    # the gel is adhered to the glass: its bottom layer flat at the adhesive
+    # equilibrium overlap, every other sphere clear of the glass
+    from asefilm.gel import BOTTOM_LAYER, glass_equilibrium_overlap
+    gp = calc.gel.params
+    dstar = glass_equilibrium_overlap(calc.params, gp.R_gel)
+    assert 0.05 < dstar < 0.06  # (pi Sigma1 R_gel / (2.5 E1 R_gel^1/2))^(2/3) = 0.054 um
+    z = atoms.positions[:G, 2]
+    bottom = z < gp.R_gel
+    assert np.allclose(z[bottom], gp.R_gel - dstar, rtol=0, atol=1e-12)
+    assert np.all(z[~bottom] >= gp.R_gel + BOTTOM_LAYER * gp.spacing)
+    assert bottom.sum() > 0.2 * 16.0 * 16.0  # about 1/3 per um^2 of glass
+    # at rest: no force on the bottom layer, and the gel's energy is that of
+    # its adhesive contacts (the network is stress-free), E1 R^1/2 d*^5/2 -
+    # pi Sigma1 R d* each (the vacated half ball is centred on the footprint,
+    # R below the founder, so a sphere by the founder's end may touch it)
+    onglass = BiofilmCalculator(calc.params, terms=["gel_bonds", "gel_angles",
+                                                    "gel_substrate"], gel=calc.gel)
+    gel_only = atoms.copy()
+    gel_only.calc = onglass
+    f = gel_only.get_forces()[:G]
+    assert np.abs(f).max() < 1e-9
+    assert np.abs(atoms.get_forces()[:G][bottom]).max() < 1e-9
+    p = calc.params
+    e_contact = p.E1 * np.sqrt(gp.R_gel) * dstar**2.5 - np.pi * p.Sigma1 * gp.R_gel * dstar
+    assert onglass.results["energies"][:G].sum() == pytest.approx(bottom.sum() * e_contact,
+                                                                  rel=1e-9)
     cell = atoms.positions[G]
     assert cell[2] == pytest.approx(calc.params.R)
     d = np.linalg.norm(atoms.positions[:G] - cell, axis=1)
