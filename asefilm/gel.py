@@ -1024,6 +1024,9 @@ class ActiveRegion:
     So once the required ``b`` exceeds :attr:`SLAB_FRACTION` ``h`` (``h``
     the height of the gel's top sphere) the whole gel is released (a
     :class:`UserWarning` says so once): a thin slab is then solved whole.
+    Those constants hold while the glass holds the gel's bottom layer; once
+    the gel has peeled off the glass near ``b`` (:attr:`delaminated`) the
+    free bottom's, the largest, are taken instead.
 
     Parameters
     ----------
@@ -1048,6 +1051,10 @@ class ActiveRegion:
     #: on the glass, the elastic boundary's largest ``b`` as a fraction of
     #: the gel's height (above)
     SLAB_FRACTION = 0.5
+    #: on the glass, the gel counts as peeled off up to its far field once a
+    #: sphere of its bottom layer has left the glass within this many
+    #: spacings of ``b`` (:attr:`delaminated`)
+    DELAMINATION_MARGIN = 2.0
 
     def __init__(self, atoms, tolerance=0.05, *, margin=None, centre=None, ratio=1.1,
                  nu=POISSON_RATIO, boundary="fixed"):
@@ -1097,6 +1104,19 @@ class ActiveRegion:
         #: whether the whole gel was released (an elastic boundary on the glass
         #: that outgrew the gel's height, above)
         self.released_all = False
+        #: on the glass: whether a sphere of the bottom layer (those touching
+        #: the glass when the region was made) has left it within
+        #: :attr:`DELAMINATION_MARGIN` spacings of ``b``.  From then on ``b``
+        #: takes the free bottom's constants (``rho = 0``, the largest error
+        #: of :data:`GLASS_ERROR_TABLE`): the gel beyond ``b``, which the
+        #: springs stand for as held by the glass, may be peeled off too
+        self.delaminated = False
+        self._spacing = float(net.params.spacing)
+        self._bottom = np.zeros(0, np.int64)
+        if self.glass and G:
+            self._bottom = np.flatnonzero(atoms.positions[:G, 2] < self._R_gel)
+        self._bottom_r = np.hypot(*(atoms.positions[self._bottom, :2]
+                                    - self.centre[:2]).T) if len(self._bottom) else np.zeros(0)
         self.tolerance = tol
         self.margin = margin
         self.ratio = ratio
@@ -1130,8 +1150,20 @@ class ActiveRegion:
             # the calculator lists no contact with the exterior: keep it out of
             # reach of every cell (a sphere touching a tip has its centre within R_gel)
             margin = max(margin, 2.0 * self._R_gel)
-        return max(frozen_radius(a, self.tolerance, self.nu, self.boundary, self.glass, self.rho),
+        rho = 0.0 if self.delaminated else self.rho
+        return max(frozen_radius(a, self.tolerance, self.nu, self.boundary, self.glass, rho),
                    a + margin, 1.0)
+
+    def _check_delamination(self, atoms):
+        """Set :attr:`delaminated` once a bottom-layer sphere within
+        :attr:`DELAMINATION_MARGIN` spacings of ``b`` no longer touches the glass."""
+        if (self.delaminated or not len(self._bottom) or not self.radius > 0
+                or math.isinf(self.radius)):
+            return
+        off = atoms.positions[self._bottom, 2] >= self._R_gel
+        if off.any() and self._bottom_r[off].max() > (
+                self.radius - self.DELAMINATION_MARGIN * self._spacing):
+            self.delaminated = True
 
     def required_radius(self, atoms) -> float:
         """``b`` (um) for the current cells, on the grid ``ratio^k``."""
@@ -1151,6 +1183,7 @@ class ActiveRegion:
         G = self.n_gel
         if len(anch) < G:
             raise ValueError(f"atoms holds fewer agents ({len(anch)}) than the gel network ({G})")
+        self._check_delamination(atoms)
         b = self.required_radius(atoms)  # >= 1 um, so the first call always passes
         if radius is not None:
             if not (math.isfinite(float(radius)) and radius > 0):

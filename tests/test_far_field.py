@@ -667,3 +667,37 @@ def test_glass_region_takes_its_radius_from_the_glass_to_gel_ratio():
     atoms = scenes.sandwiched(seed=0, gel_extent=(16.0, 16.0, 40.0), E_gel=300.0)
     atoms.calc.terms = tuple(t for t in atoms.calc.terms if t != "gel_substrate")
     assert ActiveRegion(atoms, 0.05, boundary="elastic").rho == 0.0
+
+
+def test_glass_region_takes_the_free_bottom_once_the_gel_peels_off_near_b():
+    """The far field's constants on the glass assume the glass holds the gel's
+    bottom layer; once a sphere of that layer has left the glass within
+    DELAMINATION_MARGIN spacings of b, b takes the free bottom's constant (the
+    largest); one that leaves it farther inside does not switch it."""
+    from asefilm.gel import ActiveRegion
+    atoms = scenes.sandwiched(seed=0, gel_extent=(24.0, 24.0, 20.0), far_field=0.05)
+    region = atoms.calc.active_region
+    G = atoms.calc.gel.n_particles
+    gp = atoms.calc.gel.params
+    b = region.radius
+    assert region.glass and np.isfinite(b) and not region.delaminated
+    x = atoms.positions
+    r = np.hypot(x[:G, 0] - region.centre[0], x[:G, 1] - region.centre[1])
+    moving_bottom = (x[:G, 2] < gp.R_gel) & ~atoms.arrays["anchored"][:G]
+    edge = b - ActiveRegion.DELAMINATION_MARGIN * gp.spacing
+    inner = np.flatnonzero(moving_bottom & (r < edge - 0.5))
+    outer = np.flatnonzero(moving_bottom & (r > edge + 0.1) & (r < b))
+    assert len(inner) and len(outer)
+    held = region._least_radius(5.0)
+    pos = atoms.positions.copy()
+    pos[inner[0], 2] = gp.R_gel + 0.01  # off the glass, well inside b
+    atoms.positions = pos
+    region.update(atoms)
+    assert not region.delaminated and region._least_radius(5.0) == held
+    pos[outer[0], 2] = gp.R_gel + 0.01  # off the glass next to b
+    atoms.positions = pos
+    region.update(atoms)
+    assert region.delaminated
+    free = frozen_radius(5.0, 0.05, boundary="elastic", glass=True, rho=0.0)
+    assert region._least_radius(5.0) == pytest.approx(free, rel=1e-12)
+    assert free > held * 1.2  # C 1.6 against 0.55 at 10 kPa: (1.6/0.55)^(1/3) = 1.43
