@@ -412,6 +412,7 @@ class BiofilmCalculator(Calculator):
                 xn = np.ascontiguousarray(xs[near])
                 rn = rs[near]
                 e, f, w, touch = gel_substrate_forces(len(xn), xn, rn, p.E1, p.Sigma1,
+                                                      p.adhesion_width,
                                                       want_virial)
                 dz = np.maximum(rn - xn[:, 2], 0.0)
                 add(near + gels.start if isinstance(gels, slice) else gels[near], e, f, None,

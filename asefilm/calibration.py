@@ -361,12 +361,12 @@ def far_field_compliance(atoms, boundary, b, a, loads=FAR_FIELD_LOADS, glass="ad
     forces on the spheres within ``a + spacing/2`` weighted by
     :data:`FAR_FIELD_LOADS`, net force removed.  On the glass (G-II) the
     gel slides freely along the glass and only the net lateral force is
-    removed.  The glass's normal response is one-sided (a prepared gel
-    rests on it untouched, ``z >= R_gel``; a sphere pressed into it is
-    pulled to the adhesive equilibrium, one pulled up leaves it), so two
-    linear limits bound it: ``glass="adhered"``, the spheres of the bottom
-    layer (centres within ``spacing/4`` of touching) held by the glass's
-    normal stiffness at the adhesive equilibrium, ``(15/4) E1
+    removed.  The glass's normal response is one-sided (the scene's bottom
+    layer rests on it at the adhesive equilibrium; a sphere pulled up far
+    enough leaves it), so two linear limits bound it: ``glass="adhered"``,
+    the spheres of the bottom layer (centres below ``R_gel +
+    BOTTOM_LAYER spacing``) held by the glass's normal stiffness at the
+    adhesive equilibrium, ``(15/4) E1
     R_gel^(1/2) delta*^(1/2)`` with ``(5/2) E1 R_gel^(1/2) delta*^(3/2) = pi
     Sigma1 R_gel`` (:func:`asefilm.gel.glass_normal_stiffness`);
     ``glass="free"``, no normal stiffness (a traction-free bottom).  Resets the scene's

@@ -1051,6 +1051,11 @@ class ActiveRegion:
     #: on the glass, the elastic boundary's largest ``b`` as a fraction of
     #: the gel's height (above)
     SLAB_FRACTION = 0.5
+    # defaults for regions pickled before these attributes existed
+    delaminated = False
+    _bottom = np.zeros(0, np.int64)
+    _bottom_r = np.zeros(0)
+
     #: on the glass, the gel counts as peeled off up to its far field once a
     #: sphere of its bottom layer has left the glass within this many
     #: spacings of ``b`` (:attr:`delaminated`)
@@ -1115,6 +1120,10 @@ class ActiveRegion:
         self._bottom = np.zeros(0, np.int64)
         if self.glass and G:
             self._bottom = np.flatnonzero(atoms.positions[:G, 2] < self._R_gel)
+            if not len(self._bottom):
+                # a gel that does not touch the glass (prepare_gel without
+                # glass_overlap): nothing holds its bottom
+                self.delaminated = True
         self._bottom_r = np.hypot(*(atoms.positions[self._bottom, :2]
                                     - self.centre[:2]).T) if len(self._bottom) else np.zeros(0)
         self.tolerance = tol
@@ -1150,9 +1159,15 @@ class ActiveRegion:
             # the calculator lists no contact with the exterior: keep it out of
             # reach of every cell (a sphere touching a tip has its centre within R_gel)
             margin = max(margin, 2.0 * self._R_gel)
-        rho = 0.0 if self.delaminated else self.rho
-        return max(frozen_radius(a, self.tolerance, self.nu, self.boundary, self.glass, rho),
-                   a + margin, 1.0)
+        return max(frozen_radius(a, self.tolerance, self.nu, self.boundary, self.glass,
+                                 self.held_rho), a + margin, 1.0)
+
+    @property
+    def held_rho(self):
+        """The glass-to-gel stiffness ratio that the error constants take:
+        :attr:`rho`, or 0 (the free bottom) once :attr:`delaminated` (None
+        off the glass)."""
+        return 0.0 if self.glass and self.delaminated else self.rho
 
     def _check_delamination(self, atoms):
         """Set :attr:`delaminated` once a bottom-layer sphere within
@@ -1291,5 +1306,5 @@ class ActiveRegion:
         a = self.biofilm_radius(atoms)
         if math.isinf(self.radius) and a < self.radius:
             return 0.0  # the whole gel moves: the box itself
-        return (confinement_error(a, self.radius, self.nu, self.boundary, self.glass, self.rho)
-                if a < self.radius else float("inf"))
+        return (confinement_error(a, self.radius, self.nu, self.boundary, self.glass,
+                                  self.held_rho) if a < self.radius else float("inf"))

@@ -146,7 +146,10 @@ class Parameters(RangeChecked):
         and 0.17 (vertical), so equilibria with every overlap above it are
         unchanged, and removes the force jump at lift-off that stalls the
         implicit solver.  The contact area of the substrate friction,
-        eq. (15)-(16), uses the same smoothed step.
+        eq. (15)-(16), uses the same smoothed step, and so does the
+        gel-substrate adhesion (its contact area ``pi R_gel delta`` starts
+        over the same width; its equilibrium overlap, 0.054 um, is
+        unchanged).
     eta1 : float, Pa s
         Substrate friction coefficient, eq. (15)-(16). Paper: 2e5.
     E1 : float, Pa

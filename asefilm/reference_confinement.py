@@ -229,13 +229,21 @@ def friction_reference(x, n, L, R, eta1, u, omega):
 
 
 # -------------------------------------------------------------- gel-substrate
-def gel_substrate_reference(z, Rgel, E1, Sigma1):
-    """(energy pN um, F_z pN) of one gel sphere at height z."""
+def gel_substrate_reference(z, Rgel, E1, Sigma1, width=0.0):
+    """(energy pN um, F_z pN) of one gel sphere at height z; the adhesion's
+    contact area ``pi Rgel delta`` with its onset smoothed over ``width``
+    (``int_0^delta H_e``, numerically: the cubic smoothstep)."""
     d = Rgel - z
     if d <= 0:
         return 0.0, 0.0
-    E = E1 * Rgel**0.5 * d**2.5 - Sigma1 * math.pi * Rgel * d
-    return E, 2.5 * E1 * Rgel**0.5 * d**1.5 - Sigma1 * math.pi * Rgel
+    if width > 0 and d < width:
+        from scipy.integrate import quad
+        H = lambda s: (s / width) ** 2 * (3 - 2 * s / width)
+        area, step = quad(H, 0.0, d, epsabs=0, epsrel=1e-13)[0], H(d)
+    else:
+        area, step = d - 0.5 * width, 1.0
+    E = E1 * Rgel**0.5 * d**2.5 - Sigma1 * math.pi * Rgel * area
+    return E, 2.5 * E1 * Rgel**0.5 * d**1.5 - Sigma1 * math.pi * Rgel * step
 
 
 def gel_gn_reference(net, x, loc, near, rows, cols, vals, *, bonds=True, angles=True):

@@ -701,3 +701,17 @@ def test_glass_region_takes_the_free_bottom_once_the_gel_peels_off_near_b():
     free = frozen_radius(5.0, 0.05, boundary="elastic", glass=True, rho=0.0)
     assert region._least_radius(5.0) == pytest.approx(free, rel=1e-12)
     assert free > held * 1.2  # C 1.6 against 0.55 at 10 kPa: (1.6/0.55)^(1/3) = 1.43
+    assert region.held_rho == 0.0 and region.rho > 0.4
+    a = region.biofilm_radius(atoms)
+    assert region.error(atoms) == confinement_error(a, region.radius, boundary="elastic",
+                                                    glass=True, rho=0.0)
+    # sticky: back on the glass, the region keeps the free bottom's constant
+    pos[outer[0], 2] = gp.R_gel - 0.05
+    atoms.positions = pos
+    region.update(atoms)
+    assert region.delaminated
+    # a gel that does not touch the glass at all is held by nothing
+    pos[:G, 2] = np.maximum(pos[:G, 2], gp.R_gel)
+    atoms.positions = pos
+    loose = ActiveRegion(atoms, 0.05, boundary="elastic")
+    assert loose.delaminated and loose.held_rho == 0.0

@@ -157,8 +157,9 @@ def test_sandwiched_and_on_substrate_scenes():
     assert bottom.sum() > 0.2 * 16.0 * 16.0  # about 1/3 per um^2 of glass
     # at rest: no force on the bottom layer, and the gel's energy is that of
     # its adhesive contacts (the network is stress-free), E1 R^1/2 d*^5/2 -
-    # pi Sigma1 R d* each (the vacated half ball is centred on the footprint,
-    # R below the founder, so a sphere by the founder's end may touch it)
+    # pi Sigma1 R (d* - e/2) each, e the adhesion width (the vacated half
+    # ball is centred on the footprint, R below the founder, so a sphere by
+    # the founder's end may touch it)
     onglass = BiofilmCalculator(calc.params, terms=["gel_bonds", "gel_angles",
                                                     "gel_substrate"], gel=calc.gel)
     gel_only = atoms.copy()
@@ -167,7 +168,8 @@ def test_sandwiched_and_on_substrate_scenes():
     assert np.abs(f).max() < 1e-9
     assert np.abs(atoms.get_forces()[:G][bottom]).max() < 1e-9
     p = calc.params
-    e_contact = p.E1 * np.sqrt(gp.R_gel) * dstar**2.5 - np.pi * p.Sigma1 * gp.R_gel * dstar
+    e_contact = p.E1 * np.sqrt(gp.R_gel) * dstar**2.5 - np.pi * p.Sigma1 * gp.R_gel * (
+        dstar - 0.5 * p.adhesion_width)
     assert onglass.results["energies"][:G].sum() == pytest.approx(bottom.sum() * e_contact,
                                                                   rel=1e-9)
     cell = atoms.positions[G]

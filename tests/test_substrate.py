@@ -746,28 +746,36 @@ def test_friction_area_is_c1_where_the_printed_step_kinks():
             assert abs(kink) <= math.pi * R * b * 1.5 / e * 3 * dl
 
 
-def test_gel_substrate():
-    """Energy, force (FD and printed law), virial, and the equilibrium
-    delta_eq = (Sigma1 pi R_gel^1/2/(5/2 E1))^(2/3)."""
+@pytest.mark.parametrize("width", [0.0, 0.01])
+def test_gel_substrate(width):
+    """Energy, force (FD and the printed law, or its adhesion smoothed over
+    the adhesion width), virial, and the equilibrium
+    delta_eq = (Sigma1 pi R_gel^1/2/(5/2 E1))^(2/3), which the smoothing
+    (delta_eq > width) leaves unchanged."""
     E1, S1, Rg = 5e3, 50.0, 1.0
-    z = np.array([0.95, 0.7, 0.2, 1.2])
-    x = np.column_stack([np.zeros(4), np.zeros(4), z])
-    e, f, w, touch = S.gel_substrate(x, np.full(4, Rg), E1=E1, Sigma1=S1)
-    np.testing.assert_array_equal(touch, [True, True, True, False])
-    for i in range(4):
-        er, fr = gel_substrate_reference(z[i], Rg, E1, S1)
-        assert e[i] == pytest.approx(er, rel=1e-14, abs=0)
-        assert f[i, 2] == pytest.approx(fr, rel=1e-14, abs=0)
+    z = np.array([0.95, 0.7, 0.2, 1.2, 0.996, 0.9999])
+    x = np.column_stack([np.zeros(6), np.zeros(6), z])
+    kw = dict(E1=E1, Sigma1=S1, adhesion_width=width)
+    e, f, w, touch = S.gel_substrate(x, np.full(6, Rg), **kw)
+    np.testing.assert_array_equal(touch, [True, True, True, False, True, True])
+    for i in range(6):
+        er, fr = gel_substrate_reference(z[i], Rg, E1, S1, width)
+        assert e[i] == pytest.approx(er, rel=1e-12, abs=0)
+        assert f[i, 2] == pytest.approx(fr, rel=1e-12, abs=0)
         if touch[i]:
-            eps = 1e-6
-            ep = S.gel_substrate(x[i:i + 1] + [0, 0, eps], [Rg], E1=E1, Sigma1=S1)[0][0]
-            em = S.gel_substrate(x[i:i + 1] - [0, 0, eps], [Rg], E1=E1, Sigma1=S1)[0][0]
-            assert f[i, 2] == pytest.approx(-(ep - em) / (2 * eps), rel=1e-7)
+            eps = 1e-7
+            ep = S.gel_substrate(x[i:i + 1] + [0, 0, eps], [Rg], **kw)[0][0]
+            em = S.gel_substrate(x[i:i + 1] - [0, 0, eps], [Rg], **kw)[0][0]
+            assert f[i, 2] == pytest.approx(-(ep - em) / (2 * eps), rel=1e-6)
             assert w[i, 2, 2] == pytest.approx(-(Rg - (Rg - z[i]) / 2) * f[i, 2], rel=1e-14)
+    # at first touch (delta = 1e-4 um) the printed law pulls with the full
+    # Sigma1 pi R; smoothed, the pull starts from zero (continuous force)
+    pull = -f[5, 2] / (S1 * math.pi * Rg)
+    assert pull == pytest.approx(1.0, abs=1e-3) if width == 0 else pull < 1e-3
     d_eq = (S1 * math.pi * Rg**0.5 / (2.5 * E1)) ** (2 / 3)
     zz = np.array([[0, 0, Rg - 0.3]])
     for _ in range(300):
-        zz = zz + 2e-5 * S.gel_substrate(zz, [Rg], E1=E1, Sigma1=S1)[1]
+        zz = zz + 2e-5 * S.gel_substrate(zz, [Rg], **kw)[1]
     assert Rg - zz[0, 2] == pytest.approx(d_eq, rel=1e-10)
 
 
@@ -833,7 +841,7 @@ def test_parallel_variants_equal_serial():
                     (S.substrate_friction_matrices, (x, u, h, r, ETA1)),
                     (S.substrate_friction_matrices, (x, u, h, r, ETA1, EW)),
                     (S.substrate_friction_virial, (x, u, h, r, ETA1, x, u, EW)),
-                    (S.gel_substrate_forces, (x, r, 5e3, 50.0, True))):
+                    (S.gel_substrate_forces, (x, r, 5e3, 50.0, 0.01, True))):
         a, b = k.serial(*args), k.parallel(*args)
         for p, q in zip(a if isinstance(a, tuple) else (a,), b if isinstance(b, tuple) else (b,)):
             np.testing.assert_array_equal(p, q)
@@ -955,7 +963,7 @@ def test_calculator_evaluates_gel_substrate_on_the_spheres_that_reach_the_glass(
     x = np.ascontiguousarray(atoms.positions[:G])
     r = np.ascontiguousarray(atoms.arrays["radius"][:G])
     p = calc.params
-    e, f, w, touch = S.gel_substrate_forces.serial(x, r, p.E1, p.Sigma1, True)
+    e, f, w, touch = S.gel_substrate_forces.serial(x, r, p.E1, p.Sigma1, p.adhesion_width, True)
     assert 0 < touch.sum() < G  # the test has spheres in and out of contact
     assert np.array_equal(E[:G], e) and np.array_equal(F[:G], f)
     # the stiffness also holds the gel bonds' estimate, added before the term

@@ -576,8 +576,19 @@ def substrate_friction_virial(x, u, h, r, eta1, vel, omega, width=0.0):
 
 
 @dual
-def gel_substrate_forces(x, r, E1, Sigma1, want_virial):
+def gel_substrate_forces(x, r, E1, Sigma1, width, want_virial):
     """Gel-substrate contact and adhesion.
+
+    ``E = E1 R^(1/2) delta^(5/2) - Sigma1 pi R A_e(delta)``, ``A_e`` the
+    contact area's overlap ``delta`` with its onset smoothed as the cells'
+    adhesion is (module docstring): ``A_e' = H_e``, so ``A_e = delta - e/2``
+    for ``delta >= e`` and ``e (t^3 - t^4/2)``, ``t = delta/e``, below.  The
+    printed law (``e = 0``) pulls a sphere that touches the glass with the
+    full ``Sigma1 pi R`` at once, and a gel peeled off the glass then meets
+    a force jump at every sphere that leaves it; ``e > 0`` turns each jump
+    into a ramp over ``e``.  The force for ``delta >= e``, so the adhesive
+    equilibrium ``delta*`` (0.054 um at the defaults, above ``e`` = 0.01),
+    is unchanged; the energy there is higher by ``Sigma1 pi R e/2``.
 
     Parameters
     ----------
@@ -589,6 +600,9 @@ def gel_substrate_forces(x, r, E1, Sigma1, want_virial):
         Contact stiffness.
     Sigma1 : float, pN/um
         Adhesion energy density.
+    width : float, um
+        Adhesion width ``e >= 0`` (``Parameters.adhesion_width``; 0: the
+        printed step).
     want_virial : bool
         Virial ``-(R_gel - delta/2) F_z`` in the zz slot.
 
@@ -610,8 +624,13 @@ def gel_substrate_forces(x, r, E1, Sigma1, want_virial):
         touch[i] = True
         sr = math.sqrt(r[i])
         sd = math.sqrt(d)
-        E[i] = E1 * sr * d * d * sd - Sigma1 * math.pi * r[i] * d
-        fz = 2.5 * E1 * sr * d * sd - Sigma1 * math.pi * r[i]
+        if d >= width:
+            area, step = d - 0.5 * width, 1.0
+        else:
+            t = d / width
+            area, step = width * t * t * t * (1.0 - 0.5 * t), t * t * (3.0 - 2.0 * t)
+        E[i] = E1 * sr * d * d * sd - Sigma1 * math.pi * r[i] * area
+        fz = 2.5 * E1 * sr * d * sd - Sigma1 * math.pi * r[i] * step
         F[i, 2] = fz
         if want_virial:
             W[i, 2, 2] = -(r[i] - 0.5 * d) * fz
@@ -707,7 +726,8 @@ def friction_matrices(positions, directors, lengths, radii, *, eta1,
     return substrate_friction_matrices(len(x), x, u, h, r, eta1, width)
 
 
-def gel_substrate(positions, radii, *, E1, Sigma1, want_virial=True):
+def gel_substrate(positions, radii, *, E1, Sigma1, adhesion_width=ADHESION_WIDTH,
+                  want_virial=True):
     """Validated wrapper of :func:`gel_substrate_forces`."""
     x = _as_array("positions", positions, (3,))
     r = _as_array("radii", radii, (), len(x))
@@ -715,4 +735,5 @@ def gel_substrate(positions, radii, *, E1, Sigma1, want_virial=True):
         raise ValueError("radii must be > 0 (um)")
     E1 = _positive("E1", E1, "Pa")
     Sigma1 = _positive("Sigma1", Sigma1, "pN/um", allow_zero=True)
-    return gel_substrate_forces(len(x), x, r, E1, Sigma1, bool(want_virial))
+    width = _positive("adhesion_width", adhesion_width, "um", allow_zero=True)
+    return gel_substrate_forces(len(x), x, r, E1, Sigma1, width, bool(want_virial))
