@@ -178,10 +178,14 @@ class GelOperator:
     springs : ((nb,) int array, (nb,) float array), optional
         Isotropic springs ``k_i`` on spheres ``i`` (atom indices, pN/um): the
         :class:`asefilm.gel.ElasticBoundary`; those not moving are ignored.
+    normal : ((nz,) int array, (nz,) float array), optional
+        Springs ``k_i`` along ``z`` only on spheres ``i`` (pN/um): the
+        glass's contact stiffness on the spheres that touch it (G-II);
+        those not moving are ignored.
     """
 
     def __init__(self, net, x, spheres, drag, *, bonds=True, angles=True,
-                 coarse_spacing=COARSE_SPACING, springs=None):
+                 coarse_spacing=COARSE_SPACING, springs=None, normal=None):
         import scipy.sparse as sp
         self.spheres = np.asarray(spheres, np.int64)
         ng = len(self.spheres)
@@ -219,6 +223,12 @@ class GelOperator:
                 rows.append(loc[si[ok]] + a)
                 cols.append(loc[si[ok]] + a)
                 vals.append(np.asarray(sk[ok], float))
+        if normal is not None:
+            zi, zk = (np.asarray(v) for v in normal)
+            ok = loc[zi] >= 0
+            rows.append(loc[zi[ok]] + 2)
+            cols.append(loc[zi[ok]] + 2)
+            vals.append(np.asarray(zk[ok], float))
         if rows:
             G = G + sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows),
                                                           np.concatenate(cols))),

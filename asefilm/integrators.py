@@ -1037,19 +1037,28 @@ class ImplicitDynamics(_Scheme):
         anch = atoms.arrays["anchored"][:gel.n_particles]
         drag = self.gel_speedup * self.eta_gel
         gb = atoms.calc.gel_boundary
+        terms = atoms.calc.terms
+        # G-II: the spheres on the glass (its normal stiffness holds them)
+        glass = np.zeros(0, np.int64)
+        if "gel_substrate" in terms:
+            glass = np.flatnonzero(atoms.positions[:gel.n_particles, 2]
+                                   < atoms.arrays["radius"][:gel.n_particles])
         c = getattr(self, "_gelop", None)
         if (c is None or c[0] is not gel or c[1] != drag or c[4] is not gb
-                or not np.array_equal(c[2], anch)):
+                or not np.array_equal(c[2], anch) or not np.array_equal(c[5], glass)):
             spheres = np.flatnonzero(~anch & (sysd["tpos"][:gel.n_particles] >= 0))
-            terms = atoms.calc.terms
+            p = atoms.calc.params
+            r = atoms.arrays["radius"][glass]
+            kz = 3.75 * p.E1 * np.sqrt(r * (r - atoms.positions[glass, 2]))
             # bonds only: the angles add 14 % to the modulus but triple the
             # operator's entries (second neighbours); measured on a 16 um G-I
             # box (100 kPa, to 3 cells) 2,666 evaluations without them against
             # 2,691 with, and 31 against 45 s
             op = GelOperator(self._moving_network(gel), atoms.positions, spheres, drag,
                              bonds="gel_bonds" in terms, angles=False,
-                             springs=None if gb is None else (gb.index, gb.k))
-            c = self._gelop = (gel, drag, anch.copy(), op, gb)
+                             springs=None if gb is None else (gb.index, gb.k),
+                             normal=(glass, kz) if len(glass) else None)
+            c = self._gelop = (gel, drag, anch.copy(), op, gb, glass)
         return c[3]
 
     def _two_grid(self, sysd, s, dt, lu, gsel, lsel, Cb, held=None):

@@ -44,6 +44,46 @@ def test_gel_operator_is_the_hessian_of_the_stress_free_network(angles):
         np.testing.assert_allclose(G[:, c], fd, rtol=0, atol=1e-6 * np.abs(G).max())
 
 
+def test_gel_operator_on_the_glass_is_the_hessian_of_the_adhered_network():
+    """G-II at rest: the bottom layer on the glass at the adhesive
+    equilibrium, bonds at their rest lengths.  The operator that the implicit
+    solve builds (bonds, plus the glass's normal stiffness on the spheres
+    that touch it) equals central differences of the forces of the bonds
+    and the gel-substrate term; without the glass's springs it misses them."""
+    atoms = scenes.sandwiched(seed=1, gel_extent=(12.0, 12.0, 6.0))
+    calc = atoms.calc
+    gel = calc.gel
+    atoms.calc = BiofilmCalculator(calc.params, gel=gel, terms=("gel_bonds", "gel_substrate"))
+    dyn = ImplicitDynamics(atoms, 30.0)
+    sysd = dyn._system(30.0, np.zeros((len(atoms), 3)), np.zeros((len(atoms), 3)))
+    op = dyn._gel_operator(sysd)
+    moving = op.spheres
+    z = atoms.positions[moving, 2]
+    on = np.flatnonzero(z < gel.params.R_gel)
+    assert len(on) > 10  # about 1/3 per um^2 of glass inside the anchors
+    G = op.G.toarray()
+    x0 = atoms.positions.copy()
+    rng = np.random.default_rng(2)
+    cols = np.concatenate([3 * rng.choice(on, 10, replace=False) + 2,  # normal, on the glass
+                           rng.choice(3 * len(moving), 25, replace=False)])
+    eps = 1e-5
+    for c in cols:
+        i, a = moving[c // 3], c % 3
+        F = []
+        for sgn in (1.0, -1.0):
+            x = x0.copy()
+            x[i, a] += sgn * eps
+            atoms.positions = x
+            F.append(atoms.get_forces()[moving].ravel())
+        fd = -(F[0] - F[1]) / (2 * eps)
+        np.testing.assert_allclose(G[:, c], fd, rtol=0, atol=1e-6 * np.abs(G).max())
+    bare = GelOperator(gel, x0, moving, drag=1.0, angles=False).G.toarray()
+    k = calc.params
+    from asefilm.gel import glass_normal_stiffness
+    kz = glass_normal_stiffness(k, gel.params.R_gel)
+    np.testing.assert_allclose(np.diag(G - bare)[3 * on + 2], kz, rtol=1e-12)
+
+
 def test_gel_operator_assembles_the_angles_in_chunks_as_in_one_pass(monkeypatch):
     """The angles' Gauss-Newton terms summed chunk by chunk (ANGLE_CHUNK,
     here forced to 500 so that the network's thousands of angles take many
