@@ -15,6 +15,24 @@ def gel_only(extent=10.0, seed=0, terms=("gel_bonds", "gel_angles")):
     return atoms
 
 
+def assert_columns_are_force_differences(atoms, moving, G, cols, eps=1e-5):
+    """Columns ``cols`` of the operator ``G`` (over the moving spheres'
+    coordinates) equal central differences of the forces on them."""
+    x0 = atoms.positions.copy()
+    for c in cols:
+        i, a = moving[c // 3], c % 3
+        F = []
+        for sgn in (1.0, -1.0):
+            x = x0.copy()
+            x[i, a] += sgn * eps
+            atoms.positions = x
+            F.append(atoms.get_forces()[moving].ravel())
+        fd = -(F[0] - F[1]) / (2 * eps)
+        # the forces are smooth: O(eps^2) truncation and 1e-16 k x/eps round-off
+        np.testing.assert_allclose(G[:, c], fd, rtol=0, atol=1e-6 * np.abs(G).max())
+    atoms.positions = x0
+
+
 @pytest.mark.parametrize("angles", [True, False])  # the implicit solve takes the bonds only
 def test_gel_operator_is_the_hessian_of_the_stress_free_network(angles):
     """At the prepared, stress-free state every bond sits at its rest length
@@ -27,21 +45,9 @@ def test_gel_operator_is_the_hessian_of_the_stress_free_network(angles):
     op = GelOperator(gel, atoms.positions, moving, drag=1.0, angles=angles)
     G = op.G.toarray()
     np.testing.assert_allclose(G, G.T, rtol=0, atol=1e-12 * np.abs(G).max())
-    x0 = atoms.positions.copy()
     rng = np.random.default_rng(1)
-    cols = rng.choice(3 * len(moving), size=60, replace=False)
-    eps = 1e-5
-    for c in cols:
-        i, a = moving[c // 3], c % 3
-        F = []
-        for sgn in (1.0, -1.0):
-            x = x0.copy()
-            x[i, a] += sgn * eps
-            atoms.positions = x
-            F.append(atoms.get_forces()[moving].ravel())
-        fd = -(F[0] - F[1]) / (2 * eps)
-        # the forces are smooth: O(eps^2) truncation and 1e-16 k x/eps round-off
-        np.testing.assert_allclose(G[:, c], fd, rtol=0, atol=1e-6 * np.abs(G).max())
+    assert_columns_are_force_differences(atoms, moving, G,
+                                         rng.choice(3 * len(moving), size=60, replace=False))
 
 
 def test_gel_operator_on_the_glass_is_the_hessian_of_the_adhered_network():
@@ -64,19 +70,9 @@ def test_gel_operator_on_the_glass_is_the_hessian_of_the_adhered_network():
     G = op.G.toarray()
     x0 = atoms.positions.copy()
     rng = np.random.default_rng(2)
-    cols = np.concatenate([3 * rng.choice(on, 10, replace=False) + 2,  # normal, on the glass
-                           rng.choice(3 * len(moving), 25, replace=False)])
-    eps = 1e-5
-    for c in cols:
-        i, a = moving[c // 3], c % 3
-        F = []
-        for sgn in (1.0, -1.0):
-            x = x0.copy()
-            x[i, a] += sgn * eps
-            atoms.positions = x
-            F.append(atoms.get_forces()[moving].ravel())
-        fd = -(F[0] - F[1]) / (2 * eps)
-        np.testing.assert_allclose(G[:, c], fd, rtol=0, atol=1e-6 * np.abs(G).max())
+    assert_columns_are_force_differences(
+        atoms, moving, G, np.concatenate([3 * rng.choice(on, 10, replace=False) + 2,  # normal,
+                                          rng.choice(3 * len(moving), 25, replace=False)]))
     bare = GelOperator(gel, x0, moving, drag=1.0, angles=False).G.toarray()
     k = calc.params
     from asefilm.gel import glass_normal_stiffness
