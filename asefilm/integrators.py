@@ -893,6 +893,10 @@ class ImplicitDynamics(_Scheme):
     #: the gel's operator alone (the coarse correction then moves a sphere
     #: that a contact holds as if the gel alone held it)
     COARSE_CONTACTS = "stiffness"
+    #: the gel operator of the two-grid preconditioner is rebuilt once the set
+    #: of gel spheres touching the glass has changed by more than this
+    #: fraction of it (G-II; the glass's normal stiffness is in the operator)
+    GLASS_REBUILD = 0.1
     #: a division due within this fraction of ``timestep`` is at a step's start
     DIVISION_AT_START = 1e-6
     #: a solve is abandoned as too far (and the step halved) when the full
@@ -1044,8 +1048,12 @@ class ImplicitDynamics(_Scheme):
             glass = np.flatnonzero(atoms.positions[:gel.n_particles, 2]
                                    < atoms.arrays["radius"][:gel.n_particles])
         c = getattr(self, "_gelop", None)
+        # a few spheres leaving the glass (or touching it) leave the operator
+        # a good preconditioner; rebuild once the set has changed by a tenth
+        moved = c is not None and len(np.setxor1d(c[5], glass, assume_unique=True)) > max(
+            1, self.GLASS_REBUILD * len(c[5]))
         if (c is None or c[0] is not gel or c[1] != drag or c[4] is not gb
-                or not np.array_equal(c[2], anch) or not np.array_equal(c[5], glass)):
+                or not np.array_equal(c[2], anch) or moved):
             spheres = np.flatnonzero(~anch & (sysd["tpos"][:gel.n_particles] >= 0))
             p = atoms.calc.params
             r = atoms.arrays["radius"][glass]

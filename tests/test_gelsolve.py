@@ -78,6 +78,19 @@ def test_gel_operator_on_the_glass_is_the_hessian_of_the_adhered_network():
     from asefilm.gel import glass_normal_stiffness
     kz = glass_normal_stiffness(k, gel.params.R_gel)
     np.testing.assert_allclose(np.diag(G - bare)[3 * on + 2], kz, rtol=1e-12)
+    # one sphere leaving the glass keeps the operator; more than a tenth of
+    # those on it (ImplicitDynamics.GLASS_REBUILD) rebuild it
+    n_on = len(dyn._gelop[5])
+    pos = x0.copy()
+    pos[moving[on[0]], 2] = gel.params.R_gel + 0.01
+    atoms.positions = pos
+    assert dyn._gel_operator(sysd) is op
+    k = int(ImplicitDynamics.GLASS_REBUILD * n_on) + 1
+    assert k <= len(on)
+    pos[moving[on[:k]], 2] = gel.params.R_gel + 0.01
+    atoms.positions = pos
+    rebuilt = dyn._gel_operator(sysd)
+    assert rebuilt is not op and len(dyn._gelop[5]) == n_on - k
 
 
 def test_gel_operator_assembles_the_angles_in_chunks_as_in_one_pass(monkeypatch):
