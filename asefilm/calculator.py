@@ -58,7 +58,9 @@ class BiofilmCalculator(Calculator):
       angles (:mod:`asefilm.kernels.gel`);
     * ``cell_substrate``: eq. (7)-(12) against the plane z = 0, in closed form
       (:mod:`asefilm.kernels.substrate`);
-    * ``gel_substrate``: ``E1 R_gel^(1/2) delta^(5/2) - Sigma1 pi R_gel delta``.
+    * ``gel_substrate``: ``E1 R_gel^(1/2) delta^(5/2) - Sigma1 pi R_gel A_e(delta)``,
+      the contact area ``A_e`` smoothed over ``adhesion_width``
+      (:func:`asefilm.kernels.substrate.gel_substrate_forces`).
 
     Every force and torque is the exact derivative of the energy.
 
@@ -414,9 +416,8 @@ class BiofilmCalculator(Calculator):
                 e, f, w, touch = gel_substrate_forces(len(xn), xn, rn, p.E1, p.Sigma1,
                                                       p.adhesion_width,
                                                       want_virial)
-                dz = np.maximum(rn - xn[:, 2], 0.0)
                 add(near + gels.start if isinstance(gels, slice) else gels[near], e, f, None,
-                    w, 3.75 * p.E1 * np.sqrt(rn * dz))
+                    w, _glass_stiffness(xn, rn, p.E1, p.Sigma1, p.adhesion_width))
         self.results["energies"] = E
         self.results["energy"] = float(E.sum())
         self.results["free_energy"] = self.results["energy"]
@@ -634,6 +635,20 @@ def _gel_stiffness(gel) -> np.ndarray:
         ka = 4.0 * gel.k_angle / np.maximum(l2, 1e-6)
         for c in range(3):
             np.add.at(k, a[:, c], ka)
+    return k
+
+
+def _glass_stiffness(x, r, E1, Sigma1, width):
+    """Normal stiffness bound of the gel-substrate contact per sphere
+    (pN/um): the contact's ``(15/4) E1 R^(1/2) delta^(1/2)`` plus, while
+    ``delta`` lies in the adhesion's onset (``width`` e > 0), the magnitude
+    ``6 pi Sigma1 R t (1 - t)/e`` (``t = delta/e``) of its curvature, which
+    is negative there (as :func:`_substrate_stiffness` bounds the cells')."""
+    dz = np.maximum(r - x[:, 2], 0.0)
+    k = 3.75 * E1 * np.sqrt(r * dz)
+    if width > 0.0 and Sigma1 > 0.0:
+        t = np.clip(dz / width, 0.0, 1.0)
+        k = k + 6.0 * np.pi * Sigma1 * r * t * (1.0 - t) / width
     return k
 
 

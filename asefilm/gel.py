@@ -783,28 +783,67 @@ GLASS_ERROR_TABLE = ((0.0, 1.6, 6.3), (0.0436, 1.1, 5.0), (0.145, 0.6, 3.5),
                      (0.436, 0.55, 2.1), (14.5, 0.45, 1.3))
 
 
+def _glass_force(params, R_gel, d):
+    """``dE/d delta`` of the gel-substrate energy (pN; > 0 pushes the sphere
+    out), with the adhesion's onset smoothed over ``adhesion_width``
+    (:func:`asefilm.kernels.substrate.gel_substrate_forces`)."""
+    e = float(params.adhesion_width)
+    t = 1.0 if not e > 0 else min(max(d / e, 0.0), 1.0)
+    return (2.5 * params.E1 * math.sqrt(R_gel) * d**1.5
+            - math.pi * params.Sigma1 * R_gel * t * t * (3.0 - 2.0 * t))
+
+
 def glass_equilibrium_overlap(params, R_gel):
     """The overlap ``delta*`` (um) of a gel sphere of radius ``R_gel`` (um)
     with the glass at the adhesive equilibrium of the gel-substrate energy
-    ``E1 R_gel^(1/2) delta^(5/2) - Sigma1 pi R_gel delta`` (``params``: the
-    model's :class:`~asefilm.parameters.Parameters`), where no force acts:
-    ``(5/2) E1 R_gel^(1/2) delta*^(3/2) = pi Sigma1 R_gel`` (0.054 um at the
-    defaults); 0 without contact stiffness or adhesion."""
+    ``E1 R_gel^(1/2) delta^(5/2) - Sigma1 pi R_gel A_e(delta)``
+    (``params``: the model's :class:`~asefilm.parameters.Parameters`;
+    ``A_e`` the contact area smoothed over ``adhesion_width``), where no
+    force acts and the energy is a minimum: ``(5/2) E1 R_gel^(1/2)
+    delta*^(3/2) = pi Sigma1 R_gel`` (0.054 um at the defaults) when that
+    lies beyond ``adhesion_width``; else the stable root inside the
+    smoothed onset (found by bisection), or 0 where the contact's repulsion
+    exceeds the adhesion at every overlap (no adhesive equilibrium: the
+    sphere rests on the glass untouched). 0 without contact stiffness or
+    adhesion."""
     E1, S1 = float(params.E1), float(params.Sigma1)
     if not (E1 > 0 and S1 > 0):
         return 0.0
-    return (math.pi * S1 * R_gel / (2.5 * E1 * math.sqrt(R_gel))) ** (2.0 / 3.0)
+    d = (math.pi * S1 * R_gel / (2.5 * E1 * math.sqrt(R_gel))) ** (2.0 / 3.0)
+    e = float(params.adhesion_width)
+    if d >= e:
+        return d
+    # inside the onset: F > 0 at small overlaps (the contact's d^1.5 beats
+    # the onset's d^2) and at e; the stable root is the last crossing of F
+    # from negative to positive
+    grid = np.linspace(0.0, e, 4097)[1:]
+    f = np.array([_glass_force(params, R_gel, g) for g in grid])
+    up = np.flatnonzero((f[:-1] < 0) & (f[1:] >= 0))
+    if not len(up):
+        return 0.0
+    lo, hi = grid[up[-1]], grid[up[-1] + 1]
+    for _ in range(80):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if _glass_force(params, R_gel, mid) < 0 else (lo, mid)
+    return 0.5 * (lo + hi)
 
 
 def glass_normal_stiffness(params, R_gel):
     """The glass's normal stiffness (pN/um) on a gel sphere of radius
     ``R_gel`` (um) at the adhesive equilibrium
     (:func:`glass_equilibrium_overlap`): ``(15/4) E1 R_gel^(1/2)
-    delta*^(1/2)``; 0 without contact stiffness or adhesion."""
+    delta*^(1/2)``, less the smoothed adhesion onset's curvature ``6 pi
+    Sigma1 R_gel t (1 - t)/e`` (``t = delta*/e``) where ``delta*`` lies inside
+    it; 0 without contact stiffness or adhesion."""
     dstar = glass_equilibrium_overlap(params, R_gel)
     if not dstar > 0:
         return 0.0
-    return 3.75 * float(params.E1) * math.sqrt(R_gel) * math.sqrt(dstar)
+    k = 3.75 * float(params.E1) * math.sqrt(R_gel) * math.sqrt(dstar)
+    e = float(params.adhesion_width)
+    if e > 0 and dstar < e:
+        t = dstar / e
+        k -= 6.0 * math.pi * float(params.Sigma1) * R_gel * t * (1.0 - t) / e
+    return k
 
 
 def _glass_table(rho, col):

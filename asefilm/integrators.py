@@ -1043,10 +1043,13 @@ class ImplicitDynamics(_Scheme):
         gb = atoms.calc.gel_boundary
         terms = atoms.calc.terms
         # G-II: the spheres on the glass (its normal stiffness holds them)
+        # (the moving ones: the operator holds no other, so only they count
+        # towards GLASS_REBUILD)
         glass = np.zeros(0, np.int64)
         if "gel_substrate" in terms:
-            glass = np.flatnonzero(atoms.positions[:gel.n_particles, 2]
-                                   < atoms.arrays["radius"][:gel.n_particles])
+            glass = np.flatnonzero((atoms.positions[:gel.n_particles, 2]
+                                    < atoms.arrays["radius"][:gel.n_particles])
+                                   & ~anch & (sysd["tpos"][:gel.n_particles] >= 0))
         c = getattr(self, "_gelop", None)
         # a few spheres leaving the glass (or touching it) leave the operator
         # a good preconditioner; rebuild once the set has changed by a tenth
@@ -1057,6 +1060,9 @@ class ImplicitDynamics(_Scheme):
             spheres = np.flatnonzero(~anch & (sysd["tpos"][:gel.n_particles] >= 0))
             p = atoms.calc.params
             r = atoms.arrays["radius"][glass]
+            # the contact's stiffness only: the adhesion onset's negative
+            # curvature (within adhesion_width of lift-off) is left out, so
+            # that the operator stays positive definite as a preconditioner
             kz = 3.75 * p.E1 * np.sqrt(r * (r - atoms.positions[glass, 2]))
             # bonds only: the angles add 14 % to the modulus but triple the
             # operator's entries (second neighbours); measured on a 16 um G-I

@@ -81,6 +81,11 @@ def test_gel_operator_on_the_glass_is_the_hessian_of_the_adhered_network():
     # one sphere leaving the glass keeps the operator; more than a tenth of
     # those on it (ImplicitDynamics.GLASS_REBUILD) rebuild it
     n_on = len(dyn._gelop[5])
+    # the glass set counted is the operator's own: moving spheres only (the
+    # anchored ones by the box's faces lie on the glass too)
+    assert np.array_equal(np.sort(dyn._gelop[5]), np.sort(moving[on]))
+    assert np.any((atoms.positions[:gel.n_particles, 2] < gel.params.R_gel)
+                  & atoms.arrays["anchored"][:gel.n_particles])
     pos = x0.copy()
     pos[moving[on[0]], 2] = gel.params.R_gel + 0.01
     atoms.positions = pos

@@ -779,6 +779,65 @@ def test_gel_substrate(width):
     assert Rg - zz[0, 2] == pytest.approx(d_eq, rel=1e-10)
 
 
+def test_gel_substrate_stiffness_bounds_the_onset_curvature():
+    """The calculator's stiffness of the gel-substrate contact is the
+    contact's (15/4) E1 R^1/2 delta^1/2 plus, inside the adhesion's onset,
+    the magnitude 6 pi Sigma1 R t (1 - t)/e of its (negative) curvature, so it
+    bounds |d^2E/dz^2| there, where the contact's term alone falls 17x short
+    at delta = e/2; beyond the onset the two are the exact curvature."""
+    from asefilm.calculator import _glass_stiffness
+    p = Parameters()
+    E1, S1, e, Rg = p.E1, p.Sigma1, p.adhesion_width, 1.0
+    kw = dict(E1=E1, Sigma1=S1, adhesion_width=e)
+    for frac in (0.2, 0.5, 0.8, 2.0, 5.4):
+        d = frac * e
+        x = np.array([[0.0, 0.0, Rg - d]])
+        k = _glass_stiffness(x, np.array([Rg]), E1, S1, e)[0]
+        eps = 1e-7 * e
+        fz = [S.gel_substrate(x + [0, 0, s], [Rg], **kw)[1][0, 2] for s in (-eps, eps)]
+        curv = -(fz[1] - fz[0]) / (2 * eps)  # d^2E/dz^2
+        hertz = 3.75 * E1 * math.sqrt(Rg * d)
+        t = min(frac, 1.0)
+        assert k == pytest.approx(hertz + 6 * math.pi * S1 * Rg * t * (1 - t) / e, rel=1e-12)
+        # FD truncation eps^2 of the third derivative over the curvature, < 1e-8
+        assert curv == pytest.approx(hertz - 6 * math.pi * S1 * Rg * t * (1 - t) / e,
+                                     rel=1e-6)
+        assert k >= abs(curv) * (1 - 1e-6)
+        if frac == 0.5:
+            assert abs(curv) > 10 * hertz
+
+
+def test_glass_equilibrium_overlap_inside_the_adhesion_onset():
+    """Where the printed equilibrium overlap lies inside adhesion_width (a
+    weak Sigma1), the adhered gel's overlap is the stable root of the
+    smoothed law: no force, the energy a minimum, and glass_normal_stiffness
+    its curvature; where the contact's repulsion wins at every overlap there
+    is none (0). At the defaults it is the printed (5/2 E1 ...)^(2/3)."""
+    from asefilm.gel import glass_equilibrium_overlap, glass_normal_stiffness
+    Rg = 1.0
+    p = Parameters()
+    printed = (math.pi * p.Sigma1 * Rg / (2.5 * p.E1 * math.sqrt(Rg))) ** (2 / 3)
+    assert glass_equilibrium_overlap(p, Rg) == pytest.approx(printed, rel=1e-14)
+    weak = Parameters(Sigma1=3.5)
+    d_print = (math.pi * 3.5 * Rg / (2.5 * weak.E1 * math.sqrt(Rg))) ** (2 / 3)
+    assert d_print < weak.adhesion_width  # 0.0092 < 0.01 um
+    d = glass_equilibrium_overlap(weak, Rg)
+    assert 0 < d < weak.adhesion_width and abs(d - d_print) > 1e-4
+    kw = dict(E1=weak.E1, Sigma1=weak.Sigma1, adhesion_width=weak.adhesion_width)
+    x = np.array([[0.0, 0.0, Rg - d]])
+    scale = math.pi * weak.Sigma1 * Rg
+    assert abs(S.gel_substrate(x, [Rg], **kw)[1][0, 2]) < 1e-12 * scale
+    eps = 1e-8
+    fz = [S.gel_substrate(x + [0, 0, s], [Rg], **kw)[1][0, 2] for s in (-eps, eps)]
+    k = glass_normal_stiffness(weak, Rg)
+    assert k > 0 and k == pytest.approx(-(fz[1] - fz[0]) / (2 * eps), rel=1e-5)
+    # Sigma1 = 2: printed 0.0063 um, but the smoothed pull never beats the
+    # contact (the repulsion is >= 0 over the whole onset)
+    none = Parameters(Sigma1=2.0)
+    assert glass_equilibrium_overlap(none, Rg) == 0.0
+    assert glass_normal_stiffness(none, Rg) == 0.0
+
+
 def test_off_substrate_is_zero():
     e, f, t, w, touch = one([0, 0, 5.0], tilt(0.3), 2.0)
     assert not touch and e == 0 and not f.any() and not t.any() and not w.any()
@@ -968,7 +1027,8 @@ def test_calculator_evaluates_gel_substrate_on_the_spheres_that_reach_the_glass(
     assert np.array_equal(E[:G], e) and np.array_equal(F[:G], f)
     # the stiffness also holds the gel bonds' estimate, added before the term
     gk = np.zeros(G) + (0.0 if c._gel_k is None else c._gel_k)
-    assert np.array_equal(K[:G], gk + 3.75 * p.E1 * np.sqrt(r * np.maximum(r - x[:, 2], 0.0)))
+    from asefilm.calculator import _glass_stiffness
+    assert np.array_equal(K[:G], gk + _glass_stiffness(x, r, p.E1, p.Sigma1, p.adhesion_width))
     V = c.agent_volumes(atoms)[:G]
     from asefilm.calculator import voigt_from_tensor
     np.testing.assert_array_equal(W[:G], voigt_from_tensor(w) / V[:, None])
