@@ -26,6 +26,9 @@ def build_parser():
     p.add_argument("--substrate", action="store_true",
                    help="G-II scene: substrate at z = 0 (mirror plane for the interface, "
                         "contact angle, z measured from the substrate)")
+    p.add_argument("--min-count", type=int, default=3, metavar="N",
+                   help="order-parameter maps (S, order of n1) leave bins with fewer than "
+                        "N cells blank: one cell's order is 1 by definition (default 3)")
     p.add_argument("--workers", type=int, default=1, metavar="N",
                    help="worker processes (MDAnalysis multiprocessing backend; default 1)")
     return p
@@ -47,6 +50,9 @@ def main(argv=None):
     args = build_parser().parse_args(argv)
     if args.step < 1:
         print(f"{PROG}: error: --step={args.step} must be >= 1", file=sys.stderr)
+        return 2
+    if args.min_count < 1:
+        print(f"{PROG}: error: --min-count={args.min_count} must be >= 1", file=sys.stderr)
         return 2
     if args.workers < 1:
         print(f"{PROG}: error: --workers={args.workers} must be >= 1", file=sys.stderr)
@@ -89,7 +95,8 @@ def main(argv=None):
                                                     logy=True), out("n_cells.png")))
     written.append(figures.save(figures.rz_map(
         nem.r_edges, nem.z_edges, nem.binned.S[-1], nem.binned.director[-1], label="S",
-        vmin=0, vmax=1, title="nematic order"), out("map_S.png")))
+        vmin=0, vmax=1, title="nematic order", count=nem.binned.count[-1],
+        min_count=args.min_count), out("map_S.png")))
 
     if "stress" in data:
         st = _run(StressState(u, bins=bins), args).results
@@ -105,7 +112,8 @@ def main(argv=None):
                 st.r_edges, st.z_edges, st.binned[q][-1], label=label), out(f"map_{q}.png")))
         written.append(figures.save(figures.rz_map(
             st.r_edges, st.z_edges, st.binned.n1_order[-1], st.binned.n1_director[-1],
-            label="order of n1", vmin=0, vmax=1, title="first principal direction"),
+            label="order of n1", vmin=0, vmax=1, title="first principal direction",
+            count=st.binned.count[-1], min_count=args.min_count),
             out("map_n1.png")))
         for q, label in (("pressure", "p (Pa)"), ("tau_eq", "tau_eq (Pa)"), ("alpha", "alpha")):
             k = _run(Kymograph(u, quantity=q, substrate=args.substrate), args).results

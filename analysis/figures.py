@@ -26,7 +26,7 @@ def _axes(ax, figsize=(5.0, 4.0)):
 
 
 def rz_map(r_edges, z_edges, values, director=None, ax=None, label="", cmap="viridis",
-           vmin=None, vmax=None, title=None):
+           vmin=None, vmax=None, title=None, count=None, min_count=1):
     """Colour map of a binned quantity in the (r, z) plane.
 
     Parameters
@@ -42,11 +42,22 @@ def rz_map(r_edges, z_edges, values, director=None, ax=None, label="", cmap="vir
         shows as a small circle).
     label : str
         Colour-bar label with its unit.
+    count, min_count : (nr, nz) int array, int
+        Cells per bin; bins with fewer than ``min_count`` are left blank
+        with their oval (an order parameter of one cell is 1 by definition,
+        of a few biased high).
     """
     from matplotlib.patches import Ellipse
 
     fig, ax = _axes(ax)
-    v = np.asarray(values, dtype=float)
+    v = np.array(values, dtype=float)
+    if count is not None:
+        c = np.asarray(count)
+        if c.shape != v.shape:
+            raise ValueError(f"count has shape {c.shape}, values {v.shape}: they must match")
+        if int(min_count) < 1:
+            raise ValueError(f"min_count={min_count!r} must be an integer >= 1")
+        v[c < int(min_count)] = np.nan
     mesh = ax.pcolormesh(r_edges, z_edges, v.T, cmap=cmap, vmin=vmin, vmax=vmax,
                          shading="flat")
     fig.colorbar(mesh, ax=ax, label=label)
@@ -58,7 +69,7 @@ def rz_map(r_edges, z_edges, values, director=None, ax=None, label="", cmap="vir
         for i, r in enumerate(rc):
             for k, z in enumerate(zc):
                 dr, dz = d[i, k, 0], d[i, k, 2]
-                if not (np.isfinite(dr) and np.isfinite(dz)):
+                if not (np.isfinite(dr) and np.isfinite(dz) and np.isfinite(v[i, k])):
                     continue
                 proj = np.hypot(dr, dz)
                 ax.add_patch(Ellipse((r, z), width=max(size * proj, 0.3 * size),

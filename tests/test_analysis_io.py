@@ -174,6 +174,38 @@ def test_cli_writes_figures_and_summary(run_file, tmp_path):
     assert f"mean pressure (last frame): {p:.6g} Pa\n" in text
 
 
+def test_rz_map_leaves_bins_below_min_count_blank():
+    """A map with counts blanks the bins with fewer than min_count cells, and
+    draws no oval there; without counts every finite bin is drawn; a count
+    of the wrong shape or min_count < 1 is refused."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from asefilm.analysis import figures
+
+    r, z = np.arange(4.0), np.arange(3.0)          # 3 x 2 bins
+    S = np.array([[1.0, 0.5], [0.9, 0.2], [1.0, 0.7]])
+    count = np.array([[1, 5], [3, 2], [1, 8]])
+    d = np.zeros((3, 2, 3))
+    d[..., 0] = 1.0
+
+    def drawn(fig):
+        a = fig.axes[0]
+        return np.ma.getmaskarray(a.collections[0].get_array()).reshape(2, 3).T, len(a.patches)
+    blank, ovals = drawn(figures.rz_map(r, z, S, d, count=count, min_count=3))
+    np.testing.assert_array_equal(blank, count < 3)
+    assert ovals == 3
+    blank, ovals = drawn(figures.rz_map(r, z, S, d))
+    assert not blank.any() and ovals == 6
+    with pytest.raises(ValueError, match="count has shape"):
+        figures.rz_map(r, z, S, count=count[:2])
+    with pytest.raises(ValueError, match="min_count=0"):
+        figures.rz_map(r, z, S, count=count, min_count=0)
+    plt.close("all")
+    from asefilm.analysis.cli import main
+    assert main(["missing.h5", "--output", "x", "--min-count", "0"]) == 2
+
+
 def test_cli_module_help_and_errors(tmp_path):
     env = dict(os.environ, NUMBA_NUM_THREADS="1")
     r = subprocess.run([sys.executable, "-m", "asefilm.analysis.cli", "--help"],
