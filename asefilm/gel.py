@@ -577,7 +577,10 @@ def prepare_gel(params: GelParameters | None = None, extent=(20.0, 20.0, 20.0), 
         within :data:`BOTTOM_LAYER` spacings above ``z = R_gel``) are placed
         at ``z = R_gel - glass_overlap``, in contact with the glass, before
         the bonds are made (so the network is stress-free there too): a gel
-        adhered to the glass, as G-II needs.  At the adhesive equilibrium
+        adhered to the glass, as G-II needs (0: the layer rests flat at
+        ``z = R_gel``, touching the glass without overlap, so nothing holds
+        it there; what :func:`glass_equilibrium_overlap` gives where the
+        adhesion never beats the contact).  At the adhesive equilibrium
         (:func:`glass_equilibrium_overlap`, what
         :func:`asefilm.scenes.sandwiched` passes) the glass exerts no force
         on them.  Without it (None) no particle touches the glass, so neither
