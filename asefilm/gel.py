@@ -790,8 +790,10 @@ def _glass_force(params, R_gel, d):
     """``dE/d delta`` of the gel-substrate energy (pN; > 0 pushes the sphere
     out), with the adhesion's onset smoothed over ``adhesion_width``
     (:func:`asefilm.kernels.substrate.gel_substrate_forces`)."""
+    if not d > 0:
+        return 0.0  # no contact
     e = float(params.adhesion_width)
-    t = 1.0 if not e > 0 else min(max(d / e, 0.0), 1.0)
+    t = 1.0 if not e > 0 else min(d / e, 1.0)
     return (2.5 * params.E1 * math.sqrt(R_gel) * d**1.5
             - math.pi * params.Sigma1 * R_gel * t * t * (3.0 - 2.0 * t))
 
@@ -802,7 +804,7 @@ def glass_equilibrium_overlap(params, R_gel):
     ``E1 R_gel^(1/2) delta^(5/2) - Sigma1 pi R_gel A_e(delta)``
     (``params``: the model's :class:`~asefilm.parameters.Parameters`;
     ``A_e`` the contact area smoothed over ``adhesion_width``), where no
-    force acts and the energy is a minimum: ``(5/2) E1 R_gel^(1/2)
+    force acts and the energy is a (local) minimum: ``(5/2) E1 R_gel^(1/2)
     delta*^(3/2) = pi Sigma1 R_gel`` (0.054 um at the defaults) when that
     lies beyond ``adhesion_width``; else the stable root inside the
     smoothed onset (found by bisection), or 0 where the contact's repulsion
