@@ -405,7 +405,7 @@ class BiofilmCalculator(Calculator):
                                                         p.adhesion_width)
                 + _substrate_stiffness(xc, u, h, r, p.Ec))
         if "gel_substrate" in terms and xs is not None and len(xs):
-            from .kernels.substrate import gel_substrate_forces
+            from .kernels.substrate import gel_substrate_forces, gel_substrate_stiffness
             # only the spheres that reach the glass (z < R_gel: the kernel's
             # overlap R_gel - z > 0) have a contact; the rest of the gel, most
             # of a box, would add zeros
@@ -417,7 +417,8 @@ class BiofilmCalculator(Calculator):
                                                       p.adhesion_width,
                                                       want_virial)
                 add(near + gels.start if isinstance(gels, slice) else gels[near], e, f, None,
-                    w, _glass_stiffness(xn, rn, p.E1, p.Sigma1, p.adhesion_width))
+                    w, gel_substrate_stiffness(rn - xn[:, 2], rn, p.E1, p.Sigma1,
+                                               p.adhesion_width))
         self.results["energies"] = E
         self.results["energy"] = float(E.sum())
         self.results["free_energy"] = self.results["energy"]
@@ -635,20 +636,6 @@ def _gel_stiffness(gel) -> np.ndarray:
         ka = 4.0 * gel.k_angle / np.maximum(l2, 1e-6)
         for c in range(3):
             np.add.at(k, a[:, c], ka)
-    return k
-
-
-def _glass_stiffness(x, r, E1, Sigma1, width):
-    """Normal stiffness bound of the gel-substrate contact per sphere
-    (pN/um): the contact's ``(15/4) E1 R^(1/2) delta^(1/2)`` plus, while
-    ``delta`` lies in the adhesion's onset (``width`` e > 0), the magnitude
-    ``6 pi Sigma1 R t (1 - t)/e`` (``t = delta/e``) of its curvature, which
-    is negative there (as :func:`_substrate_stiffness` bounds the cells')."""
-    dz = np.maximum(r - x[:, 2], 0.0)
-    k = 3.75 * E1 * np.sqrt(r * dz)
-    if width > 0.0 and Sigma1 > 0.0:
-        t = np.clip(dz / width, 0.0, 1.0)
-        k = k + 6.0 * np.pi * Sigma1 * r * t * (1.0 - t) / width
     return k
 
 

@@ -787,15 +787,15 @@ GLASS_ERROR_TABLE = ((0.0, 1.6, 6.3), (0.0436, 1.1, 5.0), (0.145, 0.6, 3.5),
 
 
 def _glass_force(params, R_gel, d):
-    """``dE/d delta`` of the gel-substrate energy (pN; > 0 pushes the sphere
-    out), with the adhesion's onset smoothed over ``adhesion_width``
-    (:func:`asefilm.kernels.substrate.gel_substrate_forces`)."""
-    if not d > 0:
-        return 0.0  # no contact
-    e = float(params.adhesion_width)
-    t = 1.0 if not e > 0 else min(d / e, 1.0)
-    return (2.5 * params.E1 * math.sqrt(R_gel) * d**1.5
-            - math.pi * params.Sigma1 * R_gel * t * t * (3.0 - 2.0 * t))
+    """``F_z`` (pN) of the gel-substrate term on spheres of radius ``R_gel``
+    at overlaps ``d`` (array, um): ``dE/d delta``, > 0 pushes out
+    (:func:`asefilm.kernels.substrate.gel_substrate_forces` itself)."""
+    from .kernels.substrate import gel_substrate
+    d = np.atleast_1d(np.asarray(d, float))
+    x = np.zeros((len(d), 3))
+    x[:, 2] = R_gel - d
+    return gel_substrate(x, np.full(len(d), float(R_gel)), E1=params.E1, Sigma1=params.Sigma1,
+                         adhesion_width=params.adhesion_width, want_virial=False)[1][:, 2]
 
 
 def glass_equilibrium_overlap(params, R_gel):
@@ -822,14 +822,14 @@ def glass_equilibrium_overlap(params, R_gel):
     # the onset's d^2) and at e; the stable root is the last crossing of F
     # from negative to positive
     grid = np.linspace(0.0, e, 4097)[1:]
-    f = np.array([_glass_force(params, R_gel, g) for g in grid])
+    f = _glass_force(params, R_gel, grid)
     up = np.flatnonzero((f[:-1] < 0) & (f[1:] >= 0))
     if not len(up):
         return 0.0
     lo, hi = grid[up[-1]], grid[up[-1] + 1]
     for _ in range(80):
         mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if _glass_force(params, R_gel, mid) < 0 else (lo, mid)
+        lo, hi = (mid, hi) if _glass_force(params, R_gel, mid)[0] < 0 else (lo, mid)
     return 0.5 * (lo + hi)
 
 
@@ -843,12 +843,9 @@ def glass_normal_stiffness(params, R_gel):
     dstar = glass_equilibrium_overlap(params, R_gel)
     if not dstar > 0:
         return 0.0
-    k = 3.75 * float(params.E1) * math.sqrt(R_gel) * math.sqrt(dstar)
-    e = float(params.adhesion_width)
-    if e > 0 and dstar < e:
-        t = dstar / e
-        k -= 6.0 * math.pi * float(params.Sigma1) * R_gel * t * (1.0 - t) / e
-    return k
+    from .kernels.substrate import gel_substrate_stiffness
+    return float(gel_substrate_stiffness(dstar, R_gel, float(params.E1), float(params.Sigma1),
+                                         float(params.adhesion_width), signed=True))
 
 
 def _glass_table(rho, col):

@@ -1036,6 +1036,7 @@ class ImplicitDynamics(_Scheme):
         """The :class:`~asefilm.gelsolve.GelOperator` of the moving gel
         (cached per moving set and drag)."""
         from .gelsolve import GelOperator
+        from .kernels.substrate import gel_substrate_stiffness
         atoms = self.atoms
         gel = atoms.calc.gel
         anch = atoms.arrays["anchored"][:gel.n_particles]
@@ -1063,7 +1064,7 @@ class ImplicitDynamics(_Scheme):
             # the contact's stiffness only: the adhesion onset's negative
             # curvature (within adhesion_width of lift-off) is left out, so
             # that the operator stays positive definite as a preconditioner
-            kz = 3.75 * p.E1 * np.sqrt(r * (r - atoms.positions[glass, 2]))
+            kz = gel_substrate_stiffness(r - atoms.positions[glass, 2], r, p.E1)
             # bonds only: the angles add 14 % to the modulus but triple the
             # operator's entries (second neighbours); measured on a 16 um G-I
             # box (100 kPa, to 3 cells) 2,666 evaluations without them against

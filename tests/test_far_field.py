@@ -10,6 +10,8 @@ from asefilm.agents import CELL, GEL
 from asefilm.gel import ActiveRegion, confinement_error, frozen_radius
 from asefilm.integrators import ImplicitDynamics
 
+from helpers import assert_columns_are_force_differences
+
 
 @pytest.fixture(scope="module")
 def gi():
@@ -298,19 +300,9 @@ def test_elastic_operator_is_the_hessian_with_springs(ge):
                      angles=True, springs=(gb.index, gb.k))
     H = op.G.toarray()
     loc = {int(i): 3 * n for n, i in enumerate(moving)}
-    x0 = a.positions.copy()
-    eps = 1e-5
-    for i in list(gb.index[:6]) + list(np.random.default_rng(2).choice(moving, 4)):
-        for c in range(3):
-            F = []
-            for sgn in (1.0, -1.0):
-                x = x0.copy()
-                x[i, c] += sgn * eps
-                a.positions = x
-                F.append(a.get_forces()[moving].ravel())
-            fd = -(F[0] - F[1]) / (2 * eps)
-            np.testing.assert_allclose(H[:, loc[int(i)] + c], fd, rtol=0,
-                                       atol=1e-6 * np.abs(H).max())
+    picked = list(gb.index[:6]) + list(np.random.default_rng(2).choice(moving, 4))
+    assert_columns_are_force_differences(a, moving, H,
+                                         [loc[int(i)] + c for i in picked for c in range(3)])
 
 
 def _cavity_compliance(boundary, b, extent=26.0):

@@ -7,30 +7,14 @@ from asefilm.agents import GEL
 from asefilm.gelsolve import GelOperator
 from asefilm.integrators import ImplicitDynamics
 
+from helpers import assert_columns_are_force_differences
+
 
 def gel_only(extent=10.0, seed=0, terms=("gel_bonds", "gel_angles")):
     atoms = scenes.embedded(seed=seed, gel_extent=extent)
     calc = atoms.calc
     atoms.calc = BiofilmCalculator(calc.params, gel=calc.gel, terms=terms)
     return atoms
-
-
-def assert_columns_are_force_differences(atoms, moving, G, cols, eps=1e-5):
-    """Columns ``cols`` of the operator ``G`` (over the moving spheres'
-    coordinates) equal central differences of the forces on them."""
-    x0 = atoms.positions.copy()
-    for c in cols:
-        i, a = moving[c // 3], c % 3
-        F = []
-        for sgn in (1.0, -1.0):
-            x = x0.copy()
-            x[i, a] += sgn * eps
-            atoms.positions = x
-            F.append(atoms.get_forces()[moving].ravel())
-        fd = -(F[0] - F[1]) / (2 * eps)
-        # the forces are smooth: O(eps^2) truncation and 1e-16 k x/eps round-off
-        np.testing.assert_allclose(G[:, c], fd, rtol=0, atol=1e-6 * np.abs(G).max())
-    atoms.positions = x0
 
 
 @pytest.mark.parametrize("angles", [True, False])  # the implicit solve takes the bonds only

@@ -785,14 +785,13 @@ def test_gel_substrate_stiffness_bounds_the_onset_curvature():
     the magnitude 6 pi Sigma1 R t (1 - t)/e of its (negative) curvature, so it
     bounds |d^2E/dz^2| there, where the contact's term alone falls 17x short
     at delta = e/2; beyond the onset the two are the exact curvature."""
-    from asefilm.calculator import _glass_stiffness
     p = Parameters()
     E1, S1, e, Rg = p.E1, p.Sigma1, p.adhesion_width, 1.0
     kw = dict(E1=E1, Sigma1=S1, adhesion_width=e)
     for frac in (0.2, 0.5, 0.8, 2.0, 5.4):
         d = frac * e
         x = np.array([[0.0, 0.0, Rg - d]])
-        k = _glass_stiffness(x, np.array([Rg]), E1, S1, e)[0]
+        k = S.gel_substrate_stiffness(Rg - x[:, 2], np.array([Rg]), E1, S1, e)[0]
         eps = 1e-7 * e
         fz = [S.gel_substrate(x + [0, 0, s], [Rg], **kw)[1][0, 2] for s in (-eps, eps)]
         curv = -(fz[1] - fz[0]) / (2 * eps)  # d^2E/dz^2
@@ -1027,8 +1026,8 @@ def test_calculator_evaluates_gel_substrate_on_the_spheres_that_reach_the_glass(
     assert np.array_equal(E[:G], e) and np.array_equal(F[:G], f)
     # the stiffness also holds the gel bonds' estimate, added before the term
     gk = np.zeros(G) + (0.0 if c._gel_k is None else c._gel_k)
-    from asefilm.calculator import _glass_stiffness
-    assert np.array_equal(K[:G], gk + _glass_stiffness(x, r, p.E1, p.Sigma1, p.adhesion_width))
+    assert np.array_equal(K[:G], gk + S.gel_substrate_stiffness(r - x[:, 2], r, p.E1, p.Sigma1,
+                                                                p.adhesion_width))
     V = c.agent_volumes(atoms)[:G]
     from asefilm.calculator import voigt_from_tensor
     np.testing.assert_array_equal(W[:G], voigt_from_tensor(w) / V[:, None])

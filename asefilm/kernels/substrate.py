@@ -726,6 +726,23 @@ def friction_matrices(positions, directors, lengths, radii, *, eta1,
     return substrate_friction_matrices(len(x), x, u, h, r, eta1, width)
 
 
+def gel_substrate_stiffness(delta, r, E1, Sigma1=0.0, width=0.0, signed=False):
+    """Normal stiffness (pN/um) of the gel-substrate contact at overlaps
+    ``delta`` (um) of spheres of radii ``r`` (:func:`gel_substrate_forces`'
+    energy): the contact's ``(15/4) E1 R^(1/2) delta^(1/2)`` and, while
+    ``delta`` lies in the adhesion's onset (``width`` e > 0), its curvature
+    ``-6 pi Sigma1 R t (1 - t)/e`` (``t = delta/e``): subtracted with
+    ``signed`` (the exact ``d^2E/d delta^2``), else added (a bound on its
+    magnitude); ``Sigma1 = 0``: the contact alone.  0 out of contact."""
+    d = np.maximum(np.asarray(delta, float), 0.0)
+    k = 3.75 * E1 * np.sqrt(r * d)
+    if width > 0.0 and Sigma1 > 0.0:
+        t = np.clip(d / width, 0.0, 1.0)
+        onset = 6.0 * np.pi * Sigma1 * r * t * (1.0 - t) / width
+        k = k - onset if signed else k + onset
+    return k
+
+
 def gel_substrate(positions, radii, *, E1, Sigma1, adhesion_width=ADHESION_WIDTH,
                   want_virial=True):
     """Validated wrapper of :func:`gel_substrate_forces`."""
