@@ -771,13 +771,16 @@ ELASTIC_BOUNDARY_ERROR = 0.25
 #: and high, the three loads, 1.5 <= b/a <= 5 against the whole gel moving.
 #: ``C`` rounds up the worst ``|error| (b/a)^3`` of the elastic rows with
 #: 2 <= b/a <= 3 (0.40 / 0.48 / 0.55 / 1.03 / 1.47 from 300 Pa to the free
-#: bottom; 0.504 for the smaller cavity of the test, a = 2.5 um, b = 2 a,
-#: 10 kPa).  ``F`` is the fixed rows' largest stiffness error over the law
-#: (over the loads and 1.5 <= b/a <= 5: 1.08 / 1.72 / 2.83 / 4.09 / 5.2, at
-#: 4 a for 300 Pa and at 5 a for the rest) raised by a fifth, as the whole
+#: bottom on the loose bottom layer the table was made from; 0.44 / 0.50 /
+#: 0.52 / 0.98 / 1.39 with the layer adhered to the glass; 0.504 for the
+#: smaller cavity of the test, a = 2.5 um, b = 2 a, 10 kPa).  ``F`` is the
+#: fixed rows' largest stiffness error over the law (over the loads and
+#: 1.5 <= b/a <= 5: 1.08 / 1.72 / 2.83 / 4.09 / 5.2 loose, 1.08 / 1.72 /
+#: 2.74 / 3.92 / 4.95 adhered, at 4 a for 300 Pa and at 5 a for the rest)
+#: raised by a fifth, as the whole
 #: box is itself held at its anchors (6.3 a) and so too stiff by about
 #: 0.5-0.9 % (the elastic rows at 4-5 a show it).  Both are measured to
-#: b = 5 a; a free bottom's ``F`` still grows there (1.7 at 2 a, 5.2 at 5 a),
+#: b = 5 a; a free bottom's ``F`` still grows there (1.6 at 2 a, 4.9 at 5 a),
 #: so the fixed surface's radius for 5 % beyond 5 a (100 kPa: 5.9 a; a free
 #: bottom: 6.4 a) is extrapolated.  Softer glass, larger
 #: errors: the springs stand for the gel's mirror image below a glass that

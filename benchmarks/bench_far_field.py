@@ -41,7 +41,22 @@ from asefilm import scenes
 from asefilm.calibration import FAR_FIELD_LOADS as LOADS
 from asefilm.calibration import far_field_compliance as compliance
 from asefilm.gel import (ELASTIC_BOUNDARY_ERROR, ActiveRegion, GelParameters,
-                         confinement_error, glass_error_constant)
+                         confinement_error, glass_error_constant,
+                         glass_fixed_factor)
+
+def fixed_over_law(rows):
+    """Per ``b/a`` of the fixed rows: the largest stiffness error over the
+    loads (the compliance error ``e`` as a stiffness error ``1/(1 + e) - 1``)
+    divided by the thick-shell law's at that ``b/a``, which
+    :data:`asefilm.gel.GLASS_ERROR_TABLE`'s ``F`` rounds up."""
+    out = {}
+    for r in rows:
+        if r["boundary"] != "fixed" or r["lame_fixed_error"] is None:
+            continue
+        e = max((r[f"error_{k}"] for k in LOADS), key=abs)
+        out[f"{r['b_over_a']:.1f}"] = (1 / (1 + e) - 1) / (1 / (1 + r["lame_fixed_error"]) - 1)
+    return out
+
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -130,10 +145,12 @@ def main(argv=None):
             if rs else None
 
     worst = worst_of(el)
+    over_law = fixed_over_law(rows) if gii else None
     # the region's own ratio (a free bottom: 0)
     rho = (0.0 if args.glass == "free" else
            ActiveRegion(atoms, 0.5, centre=(0.0, 0.0, 0.0)).rho) if gii else None
     const = glass_error_constant(rho) if gii else ELASTIC_BOUNDARY_ERROR
+    factor = glass_fixed_factor(rho) if gii else None
     worst_mid = worst_of([r for r in el if 2.0 <= r["b_over_a"] <= 3.0])
     print("fitted C of error = C (a/b)^3, elastic:", {k: round(v, 3) for k, v in fit.items()},
           f"; worst |error| (b/a)^3 of an elastic row: {worst if worst is None else round(worst, 3)}"
@@ -141,6 +158,10 @@ def main(argv=None):
           f"{worst_mid if worst_mid is None else round(worst_mid, 3)}"
           + (f" (rho = {rho:.4g}: glass_error_constant = {const:.3g})" if gii else
              f" (ELASTIC_BOUNDARY_ERROR = {const})"))
+    if gii:
+        print("fixed surface: largest stiffness error over the thick-shell law's, per b/a:",
+              {k: round(v, 3) for k, v in over_law.items()},
+              f"; largest {max(over_law.values()):.3g} (glass_fixed_factor = {factor:.3g})")
     opts = "" if not gii else (" --scene GII" + ("" if args.height is None else
                                                  f" --height {args.height:g}")
                                + ("" if args.glass == "adhered" else f" --glass {args.glass}"))
@@ -154,6 +175,8 @@ def main(argv=None):
            "worst_error_times_ratio_cubed": worst,
            "worst_error_times_ratio_cubed_2_to_3": worst_mid, "rho": rho,
            ("glass_error_constant" if gii else "ELASTIC_BOUNDARY_ERROR"): const,
+           **({"glass_fixed_factor": factor, "fixed_stiffness_error_over_law": over_law}
+              if gii else {}),
            "wall_s": time.perf_counter() - t0}
     name = "far_field-gii" if gii else "far_field"
     path = pathlib.Path(args.output or pathlib.Path(__file__).parent / "results" / (
