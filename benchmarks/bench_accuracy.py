@@ -41,7 +41,12 @@ N 1 cell; S and S_b 0.1 (they pass through zero); p and tau_eq 10 % of the
 largest |<X_ref>| in the window. The final aspect ratio is the relative
 difference of the seed means. Noise: ``noise`` of a row is the largest
 standard error (over seeds, same normalisation) of the paired difference
-X - X_ref of one seed; an error at or below it is not resolved and is shown in
+X - X_ref of one seed. With 5 seeds or more an error is resolved only when a
+setting without bias would rarely reach it: ``resolution`` of a row is the 95 %
+quantile of the error under the sign-flip test (:func:`flip_resolution`, the
+paired differences of each seed negated at random, which accounts for the
+maximum over the times), ``p_value`` the test's; with fewer seeds the bound is
+``noise``. An error below its bound is not resolved and is shown in
 parentheses. ``ref_se`` is the standard error of the reference's own seed
 mean (the spread between seeds, which the paired comparison removes). The
 JSON also holds, per row, the time mean of ``e_k`` over the window
@@ -138,6 +143,10 @@ ALL_ERRORS = OBSERVABLES + ("aspect_ratio",)
 #: absolute floors of the relative error; None: 10 % of the reference's largest |value|
 FLOORS = {"N": 1.0, "S": 0.1, "S_b": 0.1, "p": None, "tau_eq": None}
 RELATIVE_FLOOR = 0.1
+#: confidence of the sign-flip test of a bias (:func:`flip_resolution`)
+RESOLUTION_LEVEL = 0.95
+#: random sign vectors drawn when the seeds are too many to enumerate them all
+RESOLUTION_FLIPS = 4096
 
 
 def make_setting(scheme, **kw):
@@ -436,9 +445,54 @@ def final_error(x, ref):
             float(np.std(ref, ddof=1) / math.sqrt(n) / abs(mr)))
 
 
+def flip_resolution(d, scale, level=RESOLUTION_LEVEL, flips=RESOLUTION_FLIPS, seed=0):
+    """Sign-flip (paired permutation) test of a bias, for the error statistic above.
+
+    ``d`` (S, T) are one observable's paired differences, setting minus
+    reference, per seed and time (T = 1 for a final value), ``scale`` (T,)
+    their normalisation.  The statistic is ``max_t |mean_s d[s, t]| /
+    scale[t]`` (the error of :func:`series_error` and :func:`final_error`).
+    With no bias each seed's difference series is as likely as its negative
+    (the seeds are independent; paired runs of one seed share its growth,
+    and their mechanics diverge), so the statistic of ``eps_s d[s, t]`` over
+    the sign vectors ``eps`` is its distribution without bias: all ``2^S``
+    of them when ``2^S <= flips``, else ``flips`` drawn from a generator
+    seeded by ``seed``.  Unlike the standard error of one time, the maximum
+    over the times is accounted for (about twice the noise for tens of
+    samples).
+
+    Returns ``(resolution, p_value)``.  ``p_value``: the fraction of sign
+    vectors whose statistic is at least the observed one (the test).
+    ``resolution``: the ``level`` quantile of the statistic over the sign
+    vectors for the differences less their seed mean, i.e. the error that a
+    setting without bias and with the observed spread would exceed with
+    probability ``1 - level`` (an error below it is not told apart from no
+    bias; taken without the mean, it does not grow with the bias it is
+    compared with).  NaN for fewer than 5 seeds (at most 32 sign vectors,
+    too coarse for a 95 % quantile) or no finite data.
+    """
+    d = np.asarray(d, float)
+    if d.ndim == 1:
+        d = d[:, None]
+    scale = np.broadcast_to(np.asarray(scale, float), d.shape[1:])
+    n = d.shape[0]
+    if n < 5 or d.size == 0 or not np.all(np.isfinite(d)):
+        return math.nan, math.nan
+    if 2 ** n <= flips:
+        eps = 1.0 - 2.0 * ((np.arange(2 ** n)[:, None] >> np.arange(n)) & 1)
+    else:
+        eps = np.random.default_rng(seed).choice([-1.0, 1.0], size=(flips, n))
+    mean = d.mean(axis=0)
+    stat = np.max(np.abs(eps @ d) / n / scale, axis=1)
+    observed = float(np.max(np.abs(mean) / scale))
+    null = np.max(np.abs(eps @ (d - mean)) / n / scale, axis=1)
+    return (float(np.quantile(null, level)),
+            float(np.mean(stat >= observed * (1.0 - 1e-12))))
+
+
 def row_errors(runs, ref_runs, window):
     """Errors, noise and reference standard errors of one setting (runs per seed)."""
-    errors, noise, ref_se, floors, mean = {}, {}, {}, {}, {}
+    errors, noise, ref_se, floors, mean, resolution, p_value = {}, {}, {}, {}, {}, {}, {}
     for name in OBSERVABLES:
         x = np.array([r[name] for r in runs], float)
         ref = np.array([r[name] for r in ref_runs], float)
@@ -446,10 +500,16 @@ def row_errors(runs, ref_runs, window):
         floors[name] = _floor(name, ref[:, fin].mean(axis=0) if fin.any() else np.zeros(0))
         errors[name], noise[name], ref_se[name] = series_error(x, ref, window, floors[name])
         mean[name] = series_error(x, ref, window, floors[name], reduce="mean")[0]
-    errors["aspect_ratio"], noise["aspect_ratio"], ref_se["aspect_ratio"] = final_error(
-        [r["aspect_ratio"] for r in runs], [r["aspect_ratio"] for r in ref_runs])
+        ok = window & np.all(np.isfinite(x), axis=0) & np.all(np.isfinite(ref), axis=0)
+        resolution[name], p_value[name] = flip_resolution(
+            (x - ref)[:, ok], np.maximum(np.abs(ref[:, ok].mean(axis=0)), floors[name]))
+    xa = np.array([r["aspect_ratio"] for r in runs], float)
+    ra = np.array([r["aspect_ratio"] for r in ref_runs], float)
+    errors["aspect_ratio"], noise["aspect_ratio"], ref_se["aspect_ratio"] = final_error(xa, ra)
     mean["aspect_ratio"] = errors["aspect_ratio"]
-    return errors, noise, ref_se, floors, mean
+    resolution["aspect_ratio"], p_value["aspect_ratio"] = flip_resolution(
+        xa - ra, abs(ra.mean()) if ra.mean() != 0 else math.nan)
+    return errors, noise, ref_se, floors, mean, resolution, p_value
 
 
 def max_error(errors):
@@ -479,16 +539,26 @@ def recommend(rows, tolerance):
 # ----------------------------------------------------------------------------
 # output
 def _pct(e, n):
+    """``e`` in %, in parentheses when below the bound ``n`` (a NaN bound: none)."""
     if e is None or not np.isfinite(e):
         return "-"
     s = f"{100 * e:.2g}" if e < 0.1 else f"{100 * e:.0f}"
-    return f"({s})" if np.isfinite(n) and e < n else s
+    return f"({s})" if n is not None and np.isfinite(n) and e < n else s
+
+
+def _bound(row, key):
+    """The bound below which ``row``'s error of ``key`` is not resolved: the
+    sign-flip test's resolution (5 seeds or more), else the paired noise."""
+    res = row.get("resolution", {}).get(key, math.nan)
+    return res if res is not None and np.isfinite(res) else row["noise"][key]
 
 
 def table(rows, ref_label):
     hdr = ("setting", "wall s", "steps", "evals") + tuple(f"{k} %" for k in ALL_ERRORS) + ("max %",)
     lines = [f"reference: {ref_label}; errors in % of the reference's seed mean, "
-             "(x): at or below the noise of the paired difference", "",
+             f"(x): not resolved (with 5 seeds or more: below the {RESOLUTION_LEVEL:.0%} "
+             "quantile of the sign-flip test, flip_resolution; with fewer: below the "
+             "standard error of the paired difference)", "",
              "| " + " | ".join(hdr) + " |", "|" + "---|" * len(hdr)]
     for r in rows:
         name = r["label"] + {"reference": " (reference)", "check": " (check)"}.get(r["role"], "")
@@ -496,7 +566,7 @@ def table(rows, ref_label):
             lines.append(f"| {name} | {r['wall_s']:.1f} | {r['steps']} | {r['evaluations']} | "
                          + " | ".join("-" for _ in ALL_ERRORS) + f" | {r['status']} |")
             continue
-        errs = " | ".join(_pct(r["errors"][k], r["noise"][k]) for k in ALL_ERRORS)
+        errs = " | ".join(_pct(r["errors"][k], _bound(r, k)) for k in ALL_ERRORS)
         lines.append(f"| {name} | {r['wall_s']:.1f} | {r['steps']} | {r['evaluations']} | {errs} | "
                      f"{_pct(r['max_error'], math.nan)} |")
     return "\n".join(lines)
@@ -579,6 +649,44 @@ def _settings(a):
     return ref_s, chk_s, settings
 
 
+def rescore(path, tolerance=0.05):
+    """Recompute the error fields of the results file ``path`` from its per-seed
+    series (the error window from its ``n_cells_per_seed`` and
+    ``error_from_cells``), print the table and write the file back."""
+    path = pathlib.Path(path)
+    doc = json.loads(path.read_text())
+    window = np.asarray(doc["n_cells_per_seed"], float).mean(axis=0) >= doc["error_from_cells"]
+    rows = doc["rows"]
+    ref = next(r for r in rows if r["role"] == "reference")
+
+    def runs_of(row):
+        ps = row["per_seed"]
+        return [{k: ps[k][i] for k in ps} for i in range(len(ps["aspect_ratio"]))]
+    ref_runs = runs_of(ref)
+    for row in rows:
+        if row["status"] != "ok":
+            continue
+        (row["errors"], row["noise"], row["ref_se"], row["floors"], row["errors_time_mean"],
+         row["resolution"], row["p_value"]) = row_errors(runs_of(row), ref_runs, window)
+        row["max_error"] = max_error(row["errors"])
+    rec = recommend(rows, tolerance)
+    doc["noise_floor"] = ref["ref_se"]
+    doc["pareto_front"] = [rows[i]["label"] for i in pareto_front(rows)]
+    doc["recommended"] = ({"setting": rows[rec]["setting"], "label": rows[rec]["label"],
+                           "wall_s": rows[rec]["wall_s"], "max_error": rows[rec]["max_error"]}
+                          if rec is not None else None)
+    doc["rescored"] = f"python benchmarks/bench_accuracy.py --rescore {path.name}"
+    print(table(rows, ref["label"]))
+    print("\nresolution (95 % sign-flip quantile, %) per row: ")
+    for r in rows[1:]:
+        if r["status"] == "ok":
+            print(f"  {r['label']:<42} " + ", ".join(
+                f"{k} {_pct(r['resolution'][k], math.nan)}" for k in ALL_ERRORS if k != "N"))
+    path.write_text(json.dumps(doc, indent=1, default=float, allow_nan=True))
+    print(f"\nwrote {path}")
+    return 0
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -614,7 +722,12 @@ def main(argv=None):
     ap.add_argument("--output", default=None, help="JSON path (figure: same name, .png)")
     ap.add_argument("--no-figure", action="store_true")
     ap.add_argument("--list", action="store_true", help="print the settings and exit")
+    ap.add_argument("--rescore", default=None, metavar="JSON",
+                    help="recompute the errors, resolutions and table of a results file from "
+                         "its per-seed series (no runs), write them back and exit")
     a = ap.parse_args(argv)
+    if a.rescore:
+        return rescore(a.rescore, a.tolerance)
 
     try:
         ref_s, chk_s, settings = _settings(a)
@@ -672,7 +785,8 @@ def main(argv=None):
             ref_runs = runs
         if status == "ok":
             (row["errors"], row["noise"], row["ref_se"], row["floors"],
-             row["errors_time_mean"]) = row_errors(runs, ref_runs, window)
+             row["errors_time_mean"], row["resolution"], row["p_value"]) = row_errors(
+                runs, ref_runs, window)
             row["max_error"] = max_error(row["errors"])
             row["series"] = {k: np.mean([r[k] for r in runs], axis=0).tolist()
                              for k in OBSERVABLES}

@@ -44,6 +44,77 @@ def test_final_error_relative_to_reference_mean():
     assert ref_se == 0.0
 
 
+def test_flip_resolution_is_the_exact_null_quantile_of_the_error():
+    # six seeds, one time, differences +-1 with mean 0: all 64 sign vectors
+    # give |2B - 6|/6 with B ~ Binomial(6, 1/2), and the observed 0 is
+    # reached by every one
+    d = np.array([[1.0], [-1.0], [1.0], [-1.0], [1.0], [-1.0]])
+    res, p = ba.flip_resolution(d, 1.0)
+    k = np.arange(64)[:, None] >> np.arange(6) & 1
+    stat = np.abs(6 - 2 * k.sum(axis=1)) / 6
+    assert res == pytest.approx(np.quantile(stat, 0.95))
+    assert p == 1.0
+    # the scale divides; a second, larger column makes the maximum over times
+    res2, _ = ba.flip_resolution(np.column_stack([d[:, 0], 3 * d[:, 0]]), np.array([2.0, 1.0]))
+    assert res2 == pytest.approx(3 * res)
+    # every difference +1: only the identity and its negative reach the
+    # observed 1; without spread the resolution is 0
+    assert ba.flip_resolution(np.ones((6, 1)), 1.0) == (0.0, pytest.approx(2 / 64))
+    # the resolution is that of the spread alone: a bias added does not move it
+    rng = np.random.default_rng(3)
+    noise = rng.standard_normal((8, 5))
+    assert ba.flip_resolution(noise + 7.0, 1.0)[0] == pytest.approx(
+        ba.flip_resolution(noise, 1.0)[0])
+
+
+def test_flip_resolution_seeded_draws_bias_and_few_seeds():
+    rng = np.random.default_rng(3)
+    biased = 1.0 + 0.1 * rng.standard_normal((20, 8))  # 2^20 > flips: drawn, seeded
+    res, p = ba.flip_resolution(biased, 1.0)
+    assert p < 0.01 and res < 0.1  # spread 0.1/sqrt(20) per time: resolved
+    assert ba.flip_resolution(biased, 1.0) == (res, p)  # same seed, same draws
+    # the maximum over times: more independent times, a larger resolution
+    noise = rng.standard_normal((12, 40))
+    assert ba.flip_resolution(noise, 1.0)[0] > ba.flip_resolution(noise[:, :1], 1.0)[0]
+    # fewer than 5 seeds or non-finite data: not defined
+    assert all(math.isnan(v) for v in ba.flip_resolution(np.ones((4, 3)), 1.0))
+    assert all(math.isnan(v) for v in ba.flip_resolution(np.full((6, 1), np.nan), 1.0))
+
+
+def test_rescore_reproduces_row_errors(tmp_path, capsys):
+    import json
+    rng = np.random.default_rng(0)
+    T, S = 6, 5
+    window = np.array([False, True, True, True, True, True])
+
+    def runs(bias):
+        out = []
+        for s in range(S):
+            r = {k: (1.0 + bias + 0.1 * rng.standard_normal(T)).tolist() for k in ba.OBSERVABLES}
+            r["aspect_ratio"] = 2.0 + bias + 0.1 * rng.standard_normal()
+            out.append(r)
+        return out
+    ref, other = runs(0.0), runs(0.3)
+    direct = ba.row_errors(other, ref, window)
+    rows = []
+    for role, rr in (("reference", ref), ("setting", other)):
+        rows.append(dict(role=role, label=role, status="ok", wall_s=1.0, steps=1, evaluations=1,
+                         setting={},
+                         per_seed={k: [r[k] for r in rr] for k in ba.ALL_ERRORS}))
+    path = tmp_path / "acc.json"
+    path.write_text(json.dumps({"n_cells_per_seed": [[1, 9, 9, 9, 9, 9]] * S,
+                                "error_from_cells": 8, "rows": rows}))
+    assert ba.main(["--rescore", str(path)]) == 0
+    doc = json.loads(path.read_text())
+    row = doc["rows"][1]
+    for name, got in zip(("errors", "noise", "ref_se", "floors", "errors_time_mean",
+                          "resolution", "p_value"), direct):
+        for k in got:
+            assert row[name][k] == pytest.approx(got[k], nan_ok=True)
+    assert row["p_value"]["S"] == pytest.approx(2 / 32)  # the bias beyond every seed's spread
+    assert "sign-flip" in capsys.readouterr().out
+
+
 def _row(label, wall, err, role="setting", status="ok"):
     errors = {k: err for k in ba.ALL_ERRORS}
     return dict(label=label, wall_s=wall, max_error=err, errors=errors, role=role,
