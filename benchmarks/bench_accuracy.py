@@ -461,15 +461,16 @@ def flip_resolution(d, scale, level=RESOLUTION_LEVEL, flips=RESOLUTION_FLIPS, se
     over the times is accounted for (about twice the noise for tens of
     samples).
 
-    Returns ``(resolution, p_value)``.  ``p_value``: the fraction of sign
-    vectors whose statistic is at least the observed one (the test).
-    ``resolution``: the ``level`` quantile of the statistic over the sign
-    vectors for the differences less their seed mean, i.e. the error that a
-    setting without bias and with the observed spread would exceed with
-    probability ``1 - level`` (an error below it is not told apart from no
-    bias; taken without the mean, it does not grow with the bias it is
-    compared with).  NaN for fewer than 5 seeds (at most 32 sign vectors,
-    too coarse for a 95 % quantile) or no finite data.
+    Returns ``(resolution, p_value)``: the ``level`` quantile of that
+    distribution, the test's critical value (an error below it is not told
+    apart from no bias at that confidence; as the observed differences are
+    among the sign vectors, an error above it has ``p_value <= 1 - level``
+    up to the distribution's discreteness), and the fraction of sign vectors
+    whose statistic is at least the observed one.  For a setting with a small
+    bias the critical value is the smallest error that the seeds resolve;
+    a large bias raises it with the spread it adds to the flipped sums.  NaN
+    for fewer than 5 seeds (at most 32 sign vectors, too coarse for a 95 %
+    quantile) or no finite data.
     """
     d = np.asarray(d, float)
     if d.ndim == 1:
@@ -482,11 +483,9 @@ def flip_resolution(d, scale, level=RESOLUTION_LEVEL, flips=RESOLUTION_FLIPS, se
         eps = 1.0 - 2.0 * ((np.arange(2 ** n)[:, None] >> np.arange(n)) & 1)
     else:
         eps = np.random.default_rng(seed).choice([-1.0, 1.0], size=(flips, n))
-    mean = d.mean(axis=0)
     stat = np.max(np.abs(eps @ d) / n / scale, axis=1)
-    observed = float(np.max(np.abs(mean) / scale))
-    null = np.max(np.abs(eps @ (d - mean)) / n / scale, axis=1)
-    return (float(np.quantile(null, level)),
+    observed = float(np.max(np.abs(d.mean(axis=0)) / scale))
+    return (float(np.quantile(stat, level)),
             float(np.mean(stat >= observed * (1.0 - 1e-12))))
 
 

@@ -57,21 +57,17 @@ def test_flip_resolution_is_the_exact_null_quantile_of_the_error():
     # the scale divides; a second, larger column makes the maximum over times
     res2, _ = ba.flip_resolution(np.column_stack([d[:, 0], 3 * d[:, 0]]), np.array([2.0, 1.0]))
     assert res2 == pytest.approx(3 * res)
-    # every difference +1: only the identity and its negative reach the
-    # observed 1; without spread the resolution is 0
-    assert ba.flip_resolution(np.ones((6, 1)), 1.0) == (0.0, pytest.approx(2 / 64))
-    # the resolution is that of the spread alone: a bias added does not move it
-    rng = np.random.default_rng(3)
-    noise = rng.standard_normal((8, 5))
-    assert ba.flip_resolution(noise + 7.0, 1.0)[0] == pytest.approx(
-        ba.flip_resolution(noise, 1.0)[0])
+    # every difference +1: the same magnitudes, so the same critical value;
+    # only the identity and its negative reach the observed 1
+    assert ba.flip_resolution(np.ones((6, 1)), 1.0) == (pytest.approx(res), pytest.approx(2 / 64))
 
 
 def test_flip_resolution_seeded_draws_bias_and_few_seeds():
     rng = np.random.default_rng(3)
     biased = 1.0 + 0.1 * rng.standard_normal((20, 8))  # 2^20 > flips: drawn, seeded
     res, p = ba.flip_resolution(biased, 1.0)
-    assert p < 0.01 and res < 0.1  # spread 0.1/sqrt(20) per time: resolved
+    err = np.max(np.abs(biased.mean(axis=0)))
+    assert p < 0.01 and err > res  # a bias far beyond the spread: resolved
     assert ba.flip_resolution(biased, 1.0) == (res, p)  # same seed, same draws
     # the maximum over times: more independent times, a larger resolution
     noise = rng.standard_normal((12, 40))
