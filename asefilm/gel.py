@@ -770,7 +770,7 @@ ELASTIC_BOUNDARY_ERROR = 0.25
 #: free]``: a half ball of a = 3.5 um vacated on the glass, a gel 44 um wide
 #: and high, the three loads, 1.5 <= b/a <= 5 against the whole gel moving.
 #: ``C`` rounds up the worst ``|error| (b/a)^3`` of the elastic rows with
-#: 2 <= b/a <= 3 (0.40 / 0.48 / 0.55 / 1.03 / 1.47 from 300 Pa to the free
+#: 2 <= b/a <= 3 (0.40 / 0.48 / 0.55 / 1.04 / 1.47 from 300 Pa to the free
 #: bottom on the loose bottom layer the table was made from; 0.44 / 0.50 /
 #: 0.52 / 0.98 / 1.39 with the layer adhered to the glass; 0.504 for the
 #: smaller cavity of the test, a = 2.5 um, b = 2 a, 10 kPa).  ``F`` is the

@@ -41,13 +41,15 @@ N 1 cell; S and S_b 0.1 (they pass through zero); p and tau_eq 10 % of the
 largest |<X_ref>| in the window. The final aspect ratio is the relative
 difference of the seed means. Noise: ``noise`` of a row is the largest
 standard error (over seeds, same normalisation) of the paired difference
-X - X_ref of one seed. With 5 seeds or more an error is resolved only when a
-setting without bias would rarely reach it: ``resolution`` of a row is the 95 %
-quantile of the error under the sign-flip test (:func:`flip_resolution`, the
-paired differences of each seed negated at random, which accounts for the
-maximum over the times), ``p_value`` the test's; with fewer seeds the bound is
-``noise``. An error below its bound is not resolved and is shown in
-parentheses. ``ref_se`` is the standard error of the reference's own seed
+X - X_ref of one seed. With 6 seeds or more an error is resolved only when a
+setting without bias would rarely reach it: ``resolution`` of a row is the
+critical value of a sign-flip test at 95 % (:func:`flip_resolution`: the
+paired differences of each seed negated at random, which holds the maximum
+over the times), ``p_value`` the test's, and an error is resolved exactly
+when its p-value is at most 0.05 (no correction for the many errors of a
+table: of 35 tests without any bias, about 2 pass by chance); with fewer
+seeds the bound is ``noise``. An error below its bound is not resolved and
+is shown in parentheses. ``ref_se`` is the standard error of the reference's own seed
 mean (the spread between seeds, which the paired comparison removes). The
 JSON also holds, per row, the time mean of ``e_k`` over the window
 (``errors_time_mean``) and the per-seed series (``per_seed``).
@@ -456,37 +458,44 @@ def flip_resolution(d, scale, level=RESOLUTION_LEVEL, flips=RESOLUTION_FLIPS, se
     (the seeds are independent; paired runs of one seed share its growth,
     and their mechanics diverge), so the statistic of ``eps_s d[s, t]`` over
     the sign vectors ``eps`` is its distribution without bias: all ``2^S``
-    of them when ``2^S <= flips``, else ``flips`` drawn from a generator
-    seeded by ``seed``.  Unlike the standard error of one time, the maximum
-    over the times is accounted for (about twice the noise for tens of
-    samples).
+    of them when ``2^S <= flips``, else the identity and ``flips - 1`` drawn
+    from a generator seeded by ``seed``.  It holds the maximum over the
+    times, which a standard error of one time does not.
 
-    Returns ``(resolution, p_value)``: the ``level`` quantile of that
-    distribution, the test's critical value (an error below it is not told
-    apart from no bias at that confidence; as the observed differences are
-    among the sign vectors, an error above it has ``p_value <= 1 - level``
-    up to the distribution's discreteness), and the fraction of sign vectors
-    whose statistic is at least the observed one.  For a setting with a small
-    bias the critical value is the smallest error that the seeds resolve;
-    a large bias raises it with the spread it adds to the flipped sums.  NaN
-    for fewer than 5 seeds (at most 32 sign vectors, too coarse for a 95 %
-    quantile) or no finite data.
+    Returns ``(resolution, p_value)``.  ``p_value``: the fraction of the
+    sign vectors whose statistic is at least the observed one (the identity
+    among them, so never 0).  ``resolution``: the test's critical value, the
+    smallest statistic of a sign vector whose upper tail holds at most ``1 -
+    level`` of them; as the observed statistic is one of them, an error at or
+    above it is exactly one with ``p_value <= 1 - level`` (resolved), one
+    below it is not told apart from no bias.  For a setting with a small bias
+    it is about the smallest error that the seeds resolve; a large bias
+    raises it with the spread it adds to the flipped sums.  NaN for fewer
+    than 6 seeds (a sign vector and its negative tie, so 5 seeds cannot reach
+    p <= 0.0625), a scale that is not finite and positive, or no finite data.
     """
     d = np.asarray(d, float)
     if d.ndim == 1:
         d = d[:, None]
     scale = np.broadcast_to(np.asarray(scale, float), d.shape[1:])
     n = d.shape[0]
-    if n < 5 or d.size == 0 or not np.all(np.isfinite(d)):
+    if (n < 6 or d.size == 0 or not np.all(np.isfinite(d))
+            or not np.all(np.isfinite(scale) & (scale > 0))):
         return math.nan, math.nan
     if 2 ** n <= flips:
         eps = 1.0 - 2.0 * ((np.arange(2 ** n)[:, None] >> np.arange(n)) & 1)
     else:
         eps = np.random.default_rng(seed).choice([-1.0, 1.0], size=(flips, n))
-    stat = np.max(np.abs(eps @ d) / n / scale, axis=1)
+        eps[0] = 1.0  # the observed differences themselves
+    stat = np.sort(np.max(np.abs(eps @ d) / n / scale, axis=1))
     observed = float(np.max(np.abs(d.mean(axis=0)) / scale))
-    return (float(np.quantile(stat, level)),
-            float(np.mean(stat >= observed * (1.0 - 1e-12))))
+    m = len(stat)
+    tie = 1.0 - 1e-12
+    # upper tail of each value: the fraction of statistics at or above it
+    tail = (m - np.searchsorted(stat, stat * tie, side="left")) / m
+    ok = tail <= 1.0 - level
+    crit = float(stat[np.argmax(ok)]) if ok.any() else math.nan
+    return crit, float(np.mean(stat >= observed * tie))
 
 
 def row_errors(runs, ref_runs, window):
@@ -506,8 +515,7 @@ def row_errors(runs, ref_runs, window):
     ra = np.array([r["aspect_ratio"] for r in ref_runs], float)
     errors["aspect_ratio"], noise["aspect_ratio"], ref_se["aspect_ratio"] = final_error(xa, ra)
     mean["aspect_ratio"] = errors["aspect_ratio"]
-    resolution["aspect_ratio"], p_value["aspect_ratio"] = flip_resolution(
-        xa - ra, abs(ra.mean()) if ra.mean() != 0 else math.nan)
+    resolution["aspect_ratio"], p_value["aspect_ratio"] = flip_resolution(xa - ra, abs(ra.mean()))
     return errors, noise, ref_se, floors, mean, resolution, p_value
 
 
@@ -547,7 +555,7 @@ def _pct(e, n):
 
 def _bound(row, key):
     """The bound below which ``row``'s error of ``key`` is not resolved: the
-    sign-flip test's resolution (5 seeds or more), else the paired noise."""
+    sign-flip test's critical value (6 seeds or more), else the paired noise."""
     res = row.get("resolution", {}).get(key, math.nan)
     return res if res is not None and np.isfinite(res) else row["noise"][key]
 
@@ -555,8 +563,8 @@ def _bound(row, key):
 def table(rows, ref_label):
     hdr = ("setting", "wall s", "steps", "evals") + tuple(f"{k} %" for k in ALL_ERRORS) + ("max %",)
     lines = [f"reference: {ref_label}; errors in % of the reference's seed mean, "
-             f"(x): not resolved (with 5 seeds or more: below the {RESOLUTION_LEVEL:.0%} "
-             "quantile of the sign-flip test, flip_resolution; with fewer: below the "
+             f"(x): not resolved (with 6 seeds or more: below the {RESOLUTION_LEVEL:.0%} "
+             "critical value of the sign-flip test, flip_resolution; with fewer: below the "
              "standard error of the paired difference)", "",
              "| " + " | ".join(hdr) + " |", "|" + "---|" * len(hdr)]
     for r in rows:
@@ -648,12 +656,15 @@ def _settings(a):
     return ref_s, chk_s, settings
 
 
-def rescore(path, tolerance=0.05):
+def rescore(path, tolerance=None):
     """Recompute the error fields of the results file ``path`` from its per-seed
     series (the error window from its ``n_cells_per_seed`` and
-    ``error_from_cells``), print the table and write the file back."""
+    ``error_from_cells``; ``tolerance``: the file's, unless given), print the
+    table and write the file back (compact JSON)."""
     path = pathlib.Path(path)
     doc = json.loads(path.read_text())
+    if tolerance is None:
+        tolerance = doc.get("tolerance", 0.05)
     window = np.asarray(doc["n_cells_per_seed"], float).mean(axis=0) >= doc["error_from_cells"]
     rows = doc["rows"]
     ref = next(r for r in rows if r["role"] == "reference")
@@ -674,14 +685,14 @@ def rescore(path, tolerance=0.05):
     doc["recommended"] = ({"setting": rows[rec]["setting"], "label": rows[rec]["label"],
                            "wall_s": rows[rec]["wall_s"], "max_error": rows[rec]["max_error"]}
                           if rec is not None else None)
-    doc["rescored"] = f"python benchmarks/bench_accuracy.py --rescore {path.name}"
+    doc["rescored"] = f"python benchmarks/bench_accuracy.py --rescore {path}"
     print(table(rows, ref["label"]))
-    print("\nresolution (95 % sign-flip quantile, %) per row: ")
+    print("\nresolution (critical value of the 95 % sign-flip test, %) per row: ")
     for r in rows[1:]:
         if r["status"] == "ok":
             print(f"  {r['label']:<42} " + ", ".join(
                 f"{k} {_pct(r['resolution'][k], math.nan)}" for k in ALL_ERRORS if k != "N"))
-    path.write_text(json.dumps(doc, indent=1, default=float, allow_nan=True))
+    path.write_text(json.dumps(doc, separators=(",", ":"), default=float, allow_nan=True))
     print(f"\nwrote {path}")
     return 0
 
@@ -715,7 +726,9 @@ def main(argv=None):
                          "convergence; 'none' to skip")
     ap.add_argument("--stress-per-speedup", choices=("auto", "yes", "no"), default="auto",
                     help="divide p, tau_eq by c before comparing (auto: free growth only)")
-    ap.add_argument("--tolerance", type=float, default=0.05)
+    ap.add_argument("--tolerance", type=float, default=None,
+                    help="error bound of the recommended setting (default 0.05; "
+                         "--rescore: the file's)")
     ap.add_argument("--max-wall", type=float, default=None,
                     help="stop a run after this many seconds (marked timed out)")
     ap.add_argument("--output", default=None, help="JSON path (figure: same name, .png)")
@@ -727,6 +740,8 @@ def main(argv=None):
     a = ap.parse_args(argv)
     if a.rescore:
         return rescore(a.rescore, a.tolerance)
+    if a.tolerance is None:
+        a.tolerance = 0.05
 
     try:
         ref_s, chk_s, settings = _settings(a)

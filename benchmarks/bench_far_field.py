@@ -44,6 +44,7 @@ from asefilm.gel import (ELASTIC_BOUNDARY_ERROR, ActiveRegion, GelParameters,
                          confinement_error, glass_error_constant,
                          glass_fixed_factor)
 
+
 def fixed_over_law(rows):
     """Per ``b/a`` of the fixed rows: the largest stiffness error over the
     loads (the compliance error ``e`` as a stiffness error ``1/(1 + e) - 1``)
@@ -53,9 +54,10 @@ def fixed_over_law(rows):
     for r in rows:
         if r["boundary"] != "fixed" or r["lame_fixed_error"] is None:
             continue
-        e = max((r[f"error_{k}"] for k in LOADS), key=abs)
-        out[f"{r['b_over_a']:.1f}"] = (1 / (1 + e) - 1) / (1 / (1 + r["lame_fixed_error"]) - 1)
+        ks = max((1 / (1 + r[f"error_{k}"]) - 1 for k in LOADS), key=abs)
+        out[f"{r['b_over_a']:.1f}"] = ks / (1 / (1 + r["lame_fixed_error"]) - 1)
     return out
+
 
 
 def main(argv=None):

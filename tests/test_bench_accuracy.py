@@ -44,7 +44,13 @@ def test_final_error_relative_to_reference_mean():
     assert ref_se == 0.0
 
 
-def test_flip_resolution_is_the_exact_null_quantile_of_the_error():
+def _tail_critical(stat, level=0.95):
+    """Smallest value whose upper tail (values at or above it) is at most 1 - level."""
+    stat = np.sort(stat)
+    return min(v for v in stat if np.mean(stat >= v) <= 1 - level)
+
+
+def test_flip_resolution_is_the_exact_critical_value_of_the_error():
     # six seeds, one time, differences +-1 with mean 0: all 64 sign vectors
     # give |2B - 6|/6 with B ~ Binomial(6, 1/2), and the observed 0 is
     # reached by every one
@@ -52,14 +58,26 @@ def test_flip_resolution_is_the_exact_null_quantile_of_the_error():
     res, p = ba.flip_resolution(d, 1.0)
     k = np.arange(64)[:, None] >> np.arange(6) & 1
     stat = np.abs(6 - 2 * k.sum(axis=1)) / 6
-    assert res == pytest.approx(np.quantile(stat, 0.95))
+    assert res == pytest.approx(_tail_critical(stat)) == pytest.approx(1.0)  # 2/64 at |B-3| = 3
     assert p == 1.0
     # the scale divides; a second, larger column makes the maximum over times
     res2, _ = ba.flip_resolution(np.column_stack([d[:, 0], 3 * d[:, 0]]), np.array([2.0, 1.0]))
     assert res2 == pytest.approx(3 * res)
-    # every difference +1: the same magnitudes, so the same critical value;
-    # only the identity and its negative reach the observed 1
+    # every difference +1: only the identity and its negative reach the observed 1
     assert ba.flip_resolution(np.ones((6, 1)), 1.0) == (pytest.approx(res), pytest.approx(2 / 64))
+
+
+@pytest.mark.parametrize("n", [6, 7, 8, 9, 10, 11, 12, 13])
+def test_flip_resolution_resolved_exactly_when_p_is_at_most_5_percent(n):
+    # the error is at or above the critical value if and only if p <= 0.05,
+    # for enumerated (n <= 12) and drawn (n = 13 > 4096 sign vectors) flips
+    rng = np.random.default_rng(n)
+    for trial in range(200):
+        d = rng.standard_normal((n, 3)) + rng.uniform(0, 1.5)
+        res, p = ba.flip_resolution(d, 1.0)
+        err = np.max(np.abs(d.mean(axis=0)))
+        assert (err >= res * (1 - 1e-12)) == (p <= 0.05 + 1e-12), (trial, err, res, p)
+        assert p >= 1 / min(2 ** n, ba.RESOLUTION_FLIPS)  # the identity counts
 
 
 def test_flip_resolution_seeded_draws_bias_and_few_seeds():
@@ -67,20 +85,22 @@ def test_flip_resolution_seeded_draws_bias_and_few_seeds():
     biased = 1.0 + 0.1 * rng.standard_normal((20, 8))  # 2^20 > flips: drawn, seeded
     res, p = ba.flip_resolution(biased, 1.0)
     err = np.max(np.abs(biased.mean(axis=0)))
-    assert p < 0.01 and err > res  # a bias far beyond the spread: resolved
+    assert p == pytest.approx(1 / ba.RESOLUTION_FLIPS) and err > res  # only the identity
     assert ba.flip_resolution(biased, 1.0) == (res, p)  # same seed, same draws
     # the maximum over times: more independent times, a larger resolution
     noise = rng.standard_normal((12, 40))
     assert ba.flip_resolution(noise, 1.0)[0] > ba.flip_resolution(noise[:, :1], 1.0)[0]
-    # fewer than 5 seeds or non-finite data: not defined
-    assert all(math.isnan(v) for v in ba.flip_resolution(np.ones((4, 3)), 1.0))
+    # fewer than 6 seeds (5 cannot reach p <= 0.05), non-finite data or scale: not defined
+    assert all(math.isnan(v) for v in ba.flip_resolution(np.ones((5, 3)), 1.0))
     assert all(math.isnan(v) for v in ba.flip_resolution(np.full((6, 1), np.nan), 1.0))
+    assert all(math.isnan(v) for v in ba.flip_resolution(np.ones((6, 1)), math.nan))
+    assert all(math.isnan(v) for v in ba.flip_resolution(np.ones((6, 1)), 0.0))
 
 
 def test_rescore_reproduces_row_errors(tmp_path, capsys):
     import json
     rng = np.random.default_rng(0)
-    T, S = 6, 5
+    T, S = 6, 6
     window = np.array([False, True, True, True, True, True])
 
     def runs(bias):
@@ -107,7 +127,7 @@ def test_rescore_reproduces_row_errors(tmp_path, capsys):
                           "resolution", "p_value"), direct):
         for k in got:
             assert row[name][k] == pytest.approx(got[k], nan_ok=True)
-    assert row["p_value"]["S"] == pytest.approx(2 / 32)  # the bias beyond every seed's spread
+    assert row["p_value"]["S"] == pytest.approx(2 / 64)  # the bias beyond every seed's spread
     assert "sign-flip" in capsys.readouterr().out
 
 
