@@ -656,6 +656,22 @@ def _settings(a):
     return ref_s, chk_s, settings
 
 
+def _score(row, runs, ref_runs, window):
+    """Set ``row``'s error fields from its runs against the reference's."""
+    (row["errors"], row["noise"], row["ref_se"], row["floors"], row["errors_time_mean"],
+     row["resolution"], row["p_value"]) = row_errors(runs, ref_runs, window)
+    row["max_error"] = max_error(row["errors"])
+
+
+def _recommended(rows, rec):
+    """The JSON entry of the recommended row ``rec`` (None: none)."""
+    if rec is None:
+        return None
+    r = rows[rec]
+    return {"setting": r["setting"], "label": r["label"], "wall_s": r["wall_s"],
+            "max_error": r["max_error"]}
+
+
 def rescore(path, tolerance=None):
     """Recompute the error fields of the results file ``path`` from its per-seed
     series (the error window from its ``n_cells_per_seed`` and
@@ -674,17 +690,11 @@ def rescore(path, tolerance=None):
         return [{k: ps[k][i] for k in ps} for i in range(len(ps["aspect_ratio"]))]
     ref_runs = runs_of(ref)
     for row in rows:
-        if row["status"] != "ok":
-            continue
-        (row["errors"], row["noise"], row["ref_se"], row["floors"], row["errors_time_mean"],
-         row["resolution"], row["p_value"]) = row_errors(runs_of(row), ref_runs, window)
-        row["max_error"] = max_error(row["errors"])
-    rec = recommend(rows, tolerance)
+        if row["status"] == "ok":
+            _score(row, runs_of(row), ref_runs, window)
     doc["noise_floor"] = ref["ref_se"]
     doc["pareto_front"] = [rows[i]["label"] for i in pareto_front(rows)]
-    doc["recommended"] = ({"setting": rows[rec]["setting"], "label": rows[rec]["label"],
-                           "wall_s": rows[rec]["wall_s"], "max_error": rows[rec]["max_error"]}
-                          if rec is not None else None)
+    doc["recommended"] = _recommended(rows, recommend(rows, tolerance))
     doc["rescored"] = f"python benchmarks/bench_accuracy.py --rescore {path}"
     print(table(rows, ref["label"]))
     print("\nresolution (critical value of the 95 % sign-flip test, %) per row: ")
@@ -798,10 +808,7 @@ def main(argv=None):
                 raise SystemExit(f"the reference {label(s)} failed: {status}")
             ref_runs = runs
         if status == "ok":
-            (row["errors"], row["noise"], row["ref_se"], row["floors"],
-             row["errors_time_mean"], row["resolution"], row["p_value"]) = row_errors(
-                runs, ref_runs, window)
-            row["max_error"] = max_error(row["errors"])
+            _score(row, runs, ref_runs, window)
             row["series"] = {k: np.mean([r[k] for r in runs], axis=0).tolist()
                              for k in OBSERVABLES}
             row["aspect_ratio"] = float(np.mean([r["aspect_ratio"] for r in runs]))
@@ -845,9 +852,7 @@ def main(argv=None):
         "reference": {"setting": ref_s, "label": label(ref_s)},
         "check": {"setting": chk_s, "label": label(chk_s)} if chk_s else None,
         "noise_floor": ref_row["ref_se"],
-        "recommended": ({"setting": rows[rec]["setting"], "label": rows[rec]["label"],
-                         "wall_s": rows[rec]["wall_s"], "max_error": rows[rec]["max_error"]}
-                        if rec is not None else None),
+        "recommended": _recommended(rows, rec),
         "pareto_front": [rows[i]["label"] for i in front],
         "rows": rows,
     }

@@ -48,16 +48,16 @@ from asefilm.gel import (ELASTIC_BOUNDARY_ERROR, ActiveRegion, GelParameters,
 def fixed_over_law(rows):
     """Per ``b/a`` of the fixed rows: the largest stiffness error over the
     loads (the compliance error ``e`` as a stiffness error ``1/(1 + e) - 1``)
-    divided by the thick-shell law's at that ``b/a``, which
+    divided by the thick-shell law's at that ``b/a``
+    (:func:`asefilm.gel.confinement_error`), which
     :data:`asefilm.gel.GLASS_ERROR_TABLE`'s ``F`` rounds up."""
     out = {}
     for r in rows:
-        if r["boundary"] != "fixed" or r["lame_fixed_error"] is None:
+        if r["boundary"] != "fixed" or r["b_over_a"] is None:
             continue
         ks = max((1 / (1 + r[f"error_{k}"]) - 1 for k in LOADS), key=abs)
-        out[f"{r['b_over_a']:.1f}"] = ks / (1 / (1 + r["lame_fixed_error"]) - 1)
+        out[f"{r['b_over_a']:.1f}"] = ks / confinement_error(1.0, r["b_over_a"])
     return out
-
 
 
 def main(argv=None):
