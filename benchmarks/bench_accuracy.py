@@ -62,6 +62,13 @@ confinement and is compared as it is.
 The recommended setting is the fastest (mean wall time per run) whose every
 error is below ``--tolerance`` (5 %).
 
+A seed whose reference run fails (unstable, or past ``--max-wall``) is left
+out of the whole study and listed under ``dropped_seeds``; the study goes on
+with the others (and stops only when no seed is left). A setting's run that
+fails marks its row failed. The JSON file is written after every row
+(``complete`` false until the end), so a study stopped midway keeps the rows
+it finished.
+
 Usage::
 
     python benchmarks/bench_accuracy.py --smoke                 # seconds (CI)
@@ -768,7 +775,7 @@ def main(argv=None):
         raise SystemExit(f"--seeds must be >= 1, got {a.seeds}")
     stress_c = a.stress_per_speedup == "yes" or (a.stress_per_speedup == "auto"
                                                  and a.scene == "free")
-    seeds = list(range(a.seeds))
+    seeds = all_seeds = list(range(a.seeds))
     name = "accuracy-smoke" if a.smoke else "accuracy"
     out = pathlib.Path(a.output) if a.output else HERE / "results" / f"{name}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -786,16 +793,62 @@ def main(argv=None):
     todo = [("reference", ref_s)] + ([("check", chk_s)] if chk_s else []) \
         + [("setting", s) for s in settings]
     warm_up([s for _, s in todo], a.scene, a.gel_extent, a.E_gel)
-    rows, ref_runs = [], None
+    rows, ref_runs, dropped = [], None, []
+
+    def document(rows, complete):
+        rec = recommend(rows, a.tolerance) if complete else None
+        return {
+            "benchmark": "run time against error",
+            "command": " ".join([sys.executable] + sys.argv),
+            "date": datetime.datetime.now().isoformat(timespec="seconds"),
+            "complete": complete,
+            "machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
+                        "numba_threads": numba.get_num_threads(),
+                        "python": platform.python_version()},
+            "asefilm_version": asefilm.__version__,
+            "model": asefilm.Parameters().to_dict(),  # the scenes' defaults
+            "scene": a.scene, "cells": a.cells,
+            "gel_extent_um": a.gel_extent if a.scene != "free" else None,
+            "E_gel_Pa": a.E_gel if a.scene != "free" else None, "seeds": seeds,
+            "dropped_seeds": dropped,
+            "sample_interval_s": a.sample_interval, "grid_s": grid.tolist(),
+            "n_cells_per_seed": n_grid[[all_seeds.index(k) for k in seeds]].tolist(),
+            "error_from_cells": a.error_from_cells,
+            "stress_divided_by_speedup": stress_c, "tolerance": a.tolerance,
+            "floors": {k: ("%g x max |ref|" % RELATIVE_FLOOR if v is None else v)
+                       for k, v in FLOORS.items()},
+            "reference": {"setting": ref_s, "label": label(ref_s)},
+            "check": {"setting": chk_s, "label": label(chk_s)} if chk_s else None,
+            "noise_floor": rows[0]["ref_se"] if rows else None,
+            "recommended": _recommended(rows, rec),
+            "pareto_front": [rows[i]["label"] for i in pareto_front(rows)] if complete else [],
+            "rows": rows,
+        }
+
     for role, s in todo:
         runs = []
         for seed in seeds:
             r = run_one(s, a.scene, seed, grid, a.gel_extent, a.E_gel, stress_c, a.max_wall)
-            runs.append(r)
             print(f"  {label(s):<42} seed {seed}: {r['wall_s']:8.2f} s, {r['steps']:7d} steps"
                   f"  {r['status']}", flush=True)
+            if role == "reference" and r["status"] != "ok":
+                # a seed whose reference fails is left out of the whole study
+                # (every row is compared seed by seed), not the study itself
+                dropped.append({"seed": seed, "status": r["status"], "wall_s": r["wall_s"]})
+                print(f"  seed {seed} dropped: its reference failed", flush=True)
+                continue
+            runs.append(r)
             if r["status"] != "ok":
                 break
+        if role == "reference":
+            if not runs:
+                raise SystemExit(f"the reference {label(s)} failed for every seed: "
+                                 + "; ".join(f"seed {d['seed']}: {d['status']}"
+                                             for d in dropped))
+            seeds = [r["seed"] for r in runs]
+            window = n_grid[[all_seeds.index(k) for k in seeds]].mean(axis=0) \
+                >= a.error_from_cells
+            ref_runs = runs
         status = next((r["status"] for r in runs if r["status"] != "ok"), "ok")
         row = dict(role=role, setting=s, label=label(s), status=status,
                    wall_s=float(np.mean([r["wall_s"] for r in runs])),
@@ -803,10 +856,6 @@ def main(argv=None):
                    steps=int(round(np.mean([r["steps"] for r in runs]))),
                    evaluations=int(round(np.mean([r["evaluations"] for r in runs]))),
                    rejected=int(round(np.mean([r["rejected"] for r in runs]))))
-        if role == "reference":
-            if status != "ok":
-                raise SystemExit(f"the reference {label(s)} failed: {status}")
-            ref_runs = runs
         if status == "ok":
             _score(row, runs, ref_runs, window)
             row["series"] = {k: np.mean([r[k] for r in runs], axis=0).tolist()
@@ -816,6 +865,9 @@ def main(argv=None):
         else:
             row["max_error"] = math.nan
         rows.append(row)
+        # the rows so far, so that a study stopped later keeps them
+        out.write_text(json.dumps(document(rows, False), indent=1, default=float,
+                                  allow_nan=True))
 
     front = pareto_front(rows)
     rec = recommend(rows, a.tolerance)
@@ -835,27 +887,7 @@ def main(argv=None):
               f"{ref_row['wall_s']:.2f} s)")
     else:
         print(f"no setting has every error under {100 * a.tolerance:g} %")
-    doc = {
-        "benchmark": "run time against error", "command": " ".join([sys.executable] + sys.argv),
-        "date": datetime.datetime.now().isoformat(timespec="seconds"),
-        "machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
-                    "numba_threads": numba.get_num_threads(), "python": platform.python_version()},
-        "asefilm_version": asefilm.__version__,
-        "model": asefilm.Parameters().to_dict(),  # the scenes' defaults
-        "scene": a.scene, "cells": a.cells, "gel_extent_um": a.gel_extent if a.scene != "free"
-        else None, "E_gel_Pa": a.E_gel if a.scene != "free" else None, "seeds": seeds,
-        "sample_interval_s": a.sample_interval, "grid_s": grid.tolist(),
-        "n_cells_per_seed": n_grid.tolist(), "error_from_cells": a.error_from_cells,
-        "stress_divided_by_speedup": stress_c, "tolerance": a.tolerance,
-        "floors": {k: ("%g x max |ref|" % RELATIVE_FLOOR if v is None else v)
-                   for k, v in FLOORS.items()},
-        "reference": {"setting": ref_s, "label": label(ref_s)},
-        "check": {"setting": chk_s, "label": label(chk_s)} if chk_s else None,
-        "noise_floor": ref_row["ref_se"],
-        "recommended": _recommended(rows, rec),
-        "pareto_front": [rows[i]["label"] for i in front],
-        "rows": rows,
-    }
+    doc = document(rows, True)
     out.write_text(json.dumps(doc, indent=1, default=float, allow_nan=True))
     print(f"\nwrote {out}")
     if not a.no_figure:

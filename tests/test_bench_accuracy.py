@@ -198,3 +198,59 @@ def test_lineage_growth_is_independent_of_the_step():
     other = _grow(4, [13500.0])
     common = coarse.keys() & other.keys()
     assert all(coarse[k][0] != other[k][0] for k in common)
+
+
+def test_a_seed_whose_reference_fails_is_dropped_and_rows_are_written(tmp_path, monkeypatch):
+    import json
+    T = 5
+    ref_s = ba.parse_setting(ba.REFERENCES["free"][0])
+    calls = []
+
+    def fake_run(setting, scene, seed, grid, *args):
+        calls.append((setting == ref_s, seed))
+        out = dict(seed=seed, wall_s=1.0, steps=1, evaluations=1, rejected=0, status="ok")
+        if setting == ref_s and seed == 1:
+            out["status"] = "timed out after 1 s at t = 3 s"
+            return out
+        bias = 0.0 if setting == ref_s else 0.2
+        out.update({k: [1.0 + bias + 0.01 * seed] * T for k in ba.OBSERVABLES},
+                   aspect_ratio=2.0 + bias)
+        return out
+
+    monkeypatch.setattr(ba, "run_one", fake_run)
+    monkeypatch.setattr(ba, "warm_up", lambda *a: None)
+    monkeypatch.setattr(ba, "growth_horizon", lambda scene, seeds, *a: (
+        270.0 * np.arange(T), np.tile([1.0, 2, 4, 8, 16], (len(seeds), 1))))
+    out = tmp_path / "acc.json"
+    written = []
+    write = pathlib.Path.write_text
+
+    def spy(self, text, *a, **k):
+        written.append(json.loads(text)["complete"])
+        return write(self, text, *a, **k)
+    monkeypatch.setattr(pathlib.Path, "write_text", spy)
+    assert ba.main(["--scene", "free", "--cells", "16", "--seeds", "3", "--no-presets",
+                    "--check", "none", "--setting", "adaptive:growth_speedup=1e4",
+                    "--no-figure", "--output", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    assert doc["seeds"] == [0, 2] and doc["complete"]
+    assert doc["dropped_seeds"][0]["seed"] == 1
+    assert "timed out" in doc["dropped_seeds"][0]["status"]
+    assert len(doc["n_cells_per_seed"]) == 2
+    # the other settings are run on the kept seeds only
+    assert calls == [(True, 0), (True, 1), (True, 2), (False, 0), (False, 2)]
+    assert written == [False, False, True]  # after each row, then the whole
+    row = doc["rows"][1]
+    assert row["errors"]["S"] == pytest.approx(0.2 / 1.01)
+    assert len(row["per_seed"]["S"]) == 2
+
+
+def test_a_reference_failing_for_every_seed_stops_the_study(tmp_path, monkeypatch):
+    monkeypatch.setattr(ba, "run_one", lambda setting, scene, seed, *a: dict(
+        seed=seed, wall_s=1.0, steps=1, evaluations=1, rejected=0, status="unstable: x"))
+    monkeypatch.setattr(ba, "warm_up", lambda *a: None)
+    monkeypatch.setattr(ba, "growth_horizon", lambda scene, seeds, *a: (
+        270.0 * np.arange(3), np.tile([1.0, 2, 4], (len(seeds), 1))))
+    with pytest.raises(SystemExit, match="failed for every seed: seed 0: unstable"):
+        ba.main(["--scene", "free", "--cells", "4", "--seeds", "2", "--no-presets",
+                 "--check", "none", "--no-figure", "--output", str(tmp_path / "a.json")])
