@@ -390,8 +390,11 @@ class OverdampedDynamics(MolecularDynamics):
     def run_until(self, *, n_cells=None, time=None, max_steps=None, callback=None):
         """Step until there are ``n_cells`` cells, growth time ``time`` (s) or
         ``max_steps`` steps, whichever comes first.  ``callback(dyn)`` is
-        called after every step (a progress bar).  Returns the reason:
-        ``"cells"``, ``"time"`` or ``"steps"``."""
+        called after every step (a progress bar); when it returns True the
+        run stops there (a wall-clock limit, an interrupt caught by a
+        signal handler), after the step and its observers, so the state is a
+        whole step's.  Returns the reason: ``"cells"``, ``"time"``,
+        ``"steps"`` or ``"callback"``."""
         if n_cells is None and time is None and max_steps is None:
             raise ValueError("run_until needs n_cells, time or max_steps")
         if n_cells is not None and int(n_cells) < 1:
@@ -416,8 +419,8 @@ class OverdampedDynamics(MolecularDynamics):
             self.step()
             self.nsteps += 1
             self.call_observers()
-            if callback is not None:
-                callback(self)
+            if callback is not None and callback(self) is True:
+                return "callback"
 
     @property
     def n_cells(self) -> int:

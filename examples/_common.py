@@ -1,6 +1,7 @@
 """Shared driver of the example scripts: grow a scene, write H5MD, print a summary."""
 import argparse
 import os
+import signal
 import time
 
 import numpy as np
@@ -37,6 +38,18 @@ def report_every(text):
     return n
 
 
+def wall_seconds(text):
+    """``--max-wall S``: a wall-clock limit in seconds, > 0."""
+    try:
+        v = float(text)
+    except ValueError:
+        v = float("nan")
+    if not v > 0 or v == float("inf"):
+        raise argparse.ArgumentTypeError(
+            f"--max-wall must be a positive number of seconds, got {text!r}")
+    return v
+
+
 def parser(description, cells=60, gel_extent=16.0, speedup=1e3, with_moduli=True):
     ap = argparse.ArgumentParser(description=description,
                                  formatter_class=argparse.ArgumentDefaultsHelpFormatter)
@@ -71,6 +84,10 @@ def parser(description, cells=60, gel_extent=16.0, speedup=1e3, with_moduli=True
                     help="print a progress line every this many cells (0: none)")
     ap.add_argument("--interval", type=int, default=None,
                     help="steps between frames (default: 10 implicit, 400 adaptive)")
+    ap.add_argument("--max-wall", type=wall_seconds, default=None,
+                    help="stop each run after this many seconds of wall time and save it "
+                         "as usual (trajectory, final state, summary); Ctrl-C does the same "
+                         "at the end of the current step (twice: abort)")
     ap.add_argument("--outdir", default="runs", help="where trajectories go")
     return ap
 
@@ -93,6 +110,9 @@ def grow(atoms, name, args, callbacks=()):
     t0 = time.perf_counter()
     next_report = [args.report]
 
+    max_wall = getattr(args, "max_wall", None)
+    stop = []  # why the run was stopped early: "wall-time limit", "interrupted"
+
     def progress(d):
         if args.report and d.n_cells >= next_report[0]:
             evals = f"  {d.nevaluations} evaluations" if hasattr(d, "nevaluations") else ""
@@ -100,12 +120,28 @@ def grow(atoms, name, args, callbacks=()):
                   f"{evals}  wall {time.perf_counter() - t0:.0f} s", flush=True)
             while next_report[0] <= d.n_cells:
                 next_report[0] += args.report
+        if max_wall is not None and time.perf_counter() - t0 > max_wall:
+            stop.append(f"wall-time limit of {max_wall:g} s")
+        return bool(stop)  # True ends run_until after this step
 
-    with H5MDWriter(path, dyn, mode="w", compression="gzip") as writer:
-        interval = args.interval or (10 if scheme == "implicit" else 400)
-        dyn.attach(writer, interval=interval)
-        reason = dyn.run_until(n_cells=args.cells, callback=progress)
-        writer()
+    def interrupt(signum, frame):
+        if stop:  # the second Ctrl-C aborts
+            raise KeyboardInterrupt
+        stop.append("interrupted")
+        print(f"  {name}: interrupted; stopping after this step and saving "
+              "(Ctrl-C again to abort)", flush=True)
+
+    previous = signal.signal(signal.SIGINT, interrupt)
+    try:
+        with H5MDWriter(path, dyn, mode="w", compression="gzip") as writer:
+            interval = args.interval or (10 if scheme == "implicit" else 400)
+            dyn.attach(writer, interval=interval)
+            reason = dyn.run_until(n_cells=args.cells, callback=progress)
+            writer()
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if reason == "callback":
+        reason = f"stopped early: {stop[0]}"
     wall = time.perf_counter() - t0
     cells = atoms.arrays["species"] == 0
     S = dyn.get_stresses()[cells]

@@ -221,3 +221,19 @@ def test_bad_dynamics_arguments():
     atoms.calc = None
     with pytest.raises(TypeError, match=r"^atoms.calc must be an asefilm.BiofilmCalculator"):
         OverdampedDynamics(atoms, 1.0)
+
+
+def test_run_until_stops_when_the_callback_returns_true():
+    atoms = scenes.free_growth(seed=0)
+    dyn = OverdampedDynamics(atoms, 60.0, seed=0, growth_speedup=1e3)
+    seen = []
+
+    def cb(d):
+        seen.append((d.nsteps, d.time))
+        return True if d.nsteps == 3 else None  # a progress callback returns None
+    assert dyn.run_until(n_cells=100, callback=cb) == "callback"
+    assert dyn.nsteps == 3 and [s for s, _ in seen] == [1, 2, 3]
+    assert dyn.time == seen[-1][1]
+    # anything but True (a truthy return of a progress function) does not stop
+    assert dyn.run_until(max_steps=2, callback=lambda d: 1) == "steps"
+    assert dyn.nsteps == 5
