@@ -217,7 +217,7 @@ class OverdampedDynamics(MolecularDynamics):
         if "cell_substrate" in calc.terms:
             cells = np.flatnonzero(species == CELL)
             Z = self._friction(cells)
-            touch = np.flatnonzero(np.abs(Z).reshape(len(cells), -1).max(axis=1) > 0)
+            touch = np.flatnonzero(np.abs(Z).reshape(len(cells), 36).max(axis=1) > 0)
             if touch.size:
                 idx = cells[touch]
                 A = Z[touch].copy()  # substrate friction is physical: never scaled by c
@@ -326,28 +326,41 @@ class OverdampedDynamics(MolecularDynamics):
             lam_i[(species == GEL) & atoms.arrays["anchored"]] = 0.0
         lam = lam_i.max()
         dt = self.dt if lam <= 0 else min(self.dt, self.safety / lam)
+        limit = "stiffness"  # which bound set dt, for the message below
         if speed is not None and len(speed):
             smax = speed.max()
-            if smax > 0 and np.isfinite(smax):
-                dt = min(dt, 0.5 * self.max_displacement / smax)
+            if smax > 0 and np.isfinite(smax) and 0.5 * self.max_displacement / smax < dt:
+                dt = 0.5 * self.max_displacement / smax
+                limit = "speed"
         if self.growth is not None and self.growth.elongation:
             # growth moves the tips too: dL/dt = gamma (L + 4R/3), a division
             # within the step must not push daughters into their neighbours
             cells = species == CELL
             if cells.any():
-                g = atoms.arrays["growth_rate"][cells]
-                rate = float(np.max(g * (L[cells] + 4.0 * self.params.R / 3.0)))
-                if rate > 0:
-                    dt = min(dt, self.max_displacement / rate)
+                g = np.where(cells, atoms.arrays["growth_rate"], 0.0)
+                tip = g * (L + 4.0 * self.params.R / 3.0)
+                rate = float(tip.max())
+                if rate > 0 and self.max_displacement / rate < dt:
+                    dt = self.max_displacement / rate
+                    limit = "growth"
         if dt < self.min_timestep:
-            i = int(np.argmax(lam_i))
+            ids = atoms.arrays["cell_id"]
+            if limit == "speed":
+                i = int(np.argmax(speed))
+                why = (f"its fastest point moves at {float(speed[i]):.3g} um/s "
+                       f"(contact stiffness {K[i]:.3g} pN/um): forces out of bounds")
+            elif limit == "growth":
+                i = int(np.argmax(tip))
+                why = (f"its length grows at {float(tip[i]):.3g} um/s (growth rate "
+                       f"{float(g[i]):.3g} 1/s): a growth rate out of bounds")
+            else:
+                i = int(np.argmax(lam_i))
+                why = (f"it has contact stiffness {K[i]:.3g} pN/um: overlaps deep in the "
+                       f"hard core")
             raise SimulationUnstable(
                 f"step {self.nsteps} (t = {self.time:.6g} s): the stable step {dt:.3g} s fell "
-                f"below min_timestep = {self.min_timestep:.3g} s; agent {i} (cell id "
-                f"{int(atoms.arrays['cell_id'][i])}) has contact stiffness {K[i]:.3g} pN/um "
-                f"and the fastest point moves at "
-                f"{float(np.max(speed)) if speed is not None and len(speed) else 0.0:.3g} um/s "
-                f"(overlaps deep in the hard core or forces out of bounds).")
+                f"below min_timestep = {self.min_timestep:.3g} s, set by agent {i} (cell id "
+                f"{int(ids[i])}): {why}.")
         return dt
 
     def _check(self, F, M, speed, dt):

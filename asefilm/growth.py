@@ -109,7 +109,8 @@ class Growth:
         work = []
         for i in due:
             atoms.arrays["length"][i] = max(L[i], p.Lmax)
-            thit = math.log((p.Lmax + k) / (L[i] + k)) / g[i]
+            # at or past Lmax already (held back, or a zero rate at Lmax): at once
+            thit = 0.0 if L[i] >= p.Lmax else math.log((p.Lmax + k) / (L[i] + k)) / g[i]
             work.append((int(i), min(max(thit, 0.0), dt)))
         while work:
             i, used = work.pop()
@@ -121,9 +122,11 @@ class Growth:
                 Lc = atoms.arrays["length"][c]
                 Lgrown = (Lc + k) * math.exp(gc * rest) - k
                 if Lgrown >= p.Lmax:
-                    thit = math.log((p.Lmax + k) / (Lc + k)) / gc
-                    atoms.arrays["length"][c] = p.Lmax
-                    work.append((c, used + min(thit, rest)))
+                    # a daughter born at or past Lmax (of a mother held back
+                    # beyond 2 Lmax + 2R) divides at its birth, at its length
+                    thit = 0.0 if Lc >= p.Lmax else math.log((p.Lmax + k) / (Lc + k)) / gc
+                    atoms.arrays["length"][c] = max(Lc, p.Lmax)
+                    work.append((c, used + min(max(thit, 0.0), rest)))
                 else:
                     atoms.arrays["length"][c] = Lgrown
         self.ndivisions += ndiv

@@ -40,7 +40,7 @@ from .parameters import Parameters
 
 __all__ = ["H5MDWriter", "read_frame", "read_parameters", "count_frames",
            "TrajectoryError", "LAYOUT_VERSION", "CELL_ELEMENTS", "GEL_ELEMENTS",
-           "check_layout", "open_checked", "pressure_and_tau_eq"]
+           "check_layout", "open_checked", "pressure_and_tau_eq", "repair"]
 
 #: version of the asefilm layout this module writes and reads
 LAYOUT_VERSION = 1
@@ -134,7 +134,7 @@ def _check_element(f, path, gname, name, spec):
     if value.ndim != 2 + len(trailing) or value.shape[2:] != trailing:
         raise TrajectoryError(f"{path}: {where}/value has shape {value.shape}; expected "
                               f"(T, N{''.join(', ' + str(t) for t in trailing)})")
-    if step.shape != time.shape:
+    if time.shape[0] < step.shape[0]:  # longer: a frame cut before its step (skipped)
         raise TrajectoryError(f"{path}: {where} has {step.shape[0]} steps but "
                               f"{time.shape[0]} times")
     if value.shape[0] < step.shape[0]:
@@ -194,7 +194,9 @@ def check_layout(f: h5py.File, path) -> dict:
                                   f"must be written at the same steps")
         if w != N:
             raise TrajectoryError(f"{path}: /particles/cells/{n} has {w} slots but "
-                                  f"/particles/cells/position has {N}")
+                                  f"/particles/cells/position has {N} (a frame cut while "
+                                  f"the particle axis was widened: "
+                                  f"asefilm.h5md.repair(path) drops it)")
     gel = ()
     if "gel" in f["particles"]:
         gel = tuple(n for n in GEL_ELEMENTS if n in f["particles/gel"])
@@ -234,6 +236,74 @@ def _json_attr(g, key, default=None):
     if isinstance(v, bytes):
         v = v.decode()
     return v
+
+
+def _repair_frames(f):
+    """Drop what a frame cut while it was written left in ``f`` (open r+):
+    values and times beyond their element's step, and a widening of the
+    particle axis that reached only some elements of a group (all widened
+    to the largest; slots beyond a frame's agents hold the fill values)."""
+    groups = []
+    if "particles" in f:
+        groups += [f[f"particles/{g}"] for g in f["particles"]]
+    if "observables" in f:
+        groups.append(f["observables"])
+    for g in groups:
+        width = 0
+        for name in g:
+            el = g[name]
+            if not isinstance(el, h5py.Group) or "step" not in el or "value" not in el:
+                continue
+            T = el["step"].shape[0]
+            if el["time"].shape[0] > T:
+                el["time"].resize(T, axis=0)
+            if el["value"].shape[0] > T:
+                el["value"].resize(T, axis=0)
+            if el["value"].ndim >= 2:
+                width = max(width, el["value"].shape[1])
+        for name in g:
+            el = g[name]
+            if isinstance(el, h5py.Group) and "value" in el and el["value"].ndim >= 2 \
+                    and el["value"].shape[1] < width:
+                el["value"].resize(width, axis=1)
+
+
+def _trim_to_cells(f):
+    """Drop frames of ``/observables`` and ``/particles/gel`` beyond the last
+    complete cell frame (they are written before the cells' step)."""
+    steps = f["particles/cells/position/step"]
+    last = int(steps[-1]) if steps.shape[0] else -1
+    for g in [f["observables"]] + ([f["particles/gel"]] if "gel" in f["particles"] else []):
+        # an element's step and time (members are listed by name: "box"
+        # of a particle group comes first and has none)
+        first = next(n for n in g if isinstance(g[n], h5py.Group) and "step" in g[n])
+        st = g[f"{first}/step"]
+        keep = int(np.searchsorted(st[:], last, side="right"))
+        if keep < st.shape[0]:
+            for name in g:
+                if isinstance(g[name], h5py.Group) and "value" in g[name]:
+                    g[f"{name}/value"].resize(keep, axis=0)
+            g[f"{first}/time"].resize(keep, axis=0)
+            st.resize(keep, axis=0)
+
+
+def repair(path) -> int:
+    """Remove a frame cut while it was written (a run killed mid-frame) from
+    the asefilm H5MD file ``path``, in place; the complete frames are kept.
+    Returns the number of complete frames.  (A writer that resumes the file,
+    ``H5MDWriter(path, dyn, mode="a")``, does the same; the readers already
+    skip a frame whose step was not written.)"""
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"no such trajectory file: {path!r}")
+    if not h5py.is_hdf5(path):
+        raise TrajectoryError(f"{path}: not an HDF5 file (no HDF5 signature); expected an "
+                              f"asefilm H5MD trajectory")
+    with h5py.File(path, "r+") as f:
+        _repair_frames(f)
+        layout = check_layout(f, path)
+        _trim_to_cells(f)
+    return layout["n_frames"]
 
 
 # ---------------------------------------------------------------------------
@@ -324,6 +394,9 @@ class H5MDWriter:
             gel_interval = int(gel_interval)
         self.gel_interval = gel_interval
         if gel_within is not None:
+            if isinstance(gel_within, (bool, np.bool_)):
+                raise ValueError(f"gel_within must be None or a finite distance > 0 um, "
+                                 f"got {gel_within!r}")
             try:
                 gw = float(gel_within)
             except (TypeError, ValueError):
@@ -490,7 +563,7 @@ class H5MDWriter:
         f = self.file = h5py.File(path, "r+")
         try:
             # drop a frame cut by a crash (values written, step not yet extended)
-            self._repair(f)
+            _repair_frames(f)
             check_layout(f, path)
             stored = _stored_model(f)
             mine = self.dyn.params.to_dict()
@@ -505,6 +578,20 @@ class H5MDWriter:
                 raise TrajectoryError(
                     f"{path}: cannot resume: dynamics settings differ: "
                     + ", ".join(f"{k} file {sset[k]!r} vs run {mset[k]!r}" for k in diff))
+            stored_terms = _json_attr(f["parameters"], "terms")
+            calc = getattr(self.dyn.atoms, "calc", None)
+            my_terms = getattr(calc, "terms", None)
+            if stored_terms is not None and my_terms is not None \
+                    and list(json.loads(stored_terms)) != list(my_terms):
+                raise TrajectoryError(
+                    f"{path}: cannot resume: the calculator's terms {list(my_terms)} differ "
+                    f"from the file's {json.loads(stored_terms)} (read_frame puts them in "
+                    f"atoms.info['terms']: BiofilmCalculator(params, terms=...))")
+            scene = _json_attr(f["parameters"], "scene", "")
+            mine_scene = str(self.dyn.atoms.info.get("scene", ""))
+            if scene and mine_scene and scene != mine_scene:
+                raise TrajectoryError(f"{path}: cannot resume: the scene {mine_scene!r} "
+                                      f"differs from the file's {scene!r}")
             for name in CELL_ELEMENTS:
                 if name not in f["particles/cells"]:
                     raise TrajectoryError(f"{path}: cannot resume: the element "
@@ -516,40 +603,11 @@ class H5MDWriter:
             raise
         steps = f["particles/cells/position/step"]
         self._last_step = int(steps[-1]) if steps.shape[0] else None
-        # observables and gel are written before the cells' step: drop any
-        # of their frames that lie beyond the last complete cell frame
-        last = -1 if self._last_step is None else self._last_step
-        for g in [f["observables"]] + ([f["particles/gel"]] if "gel" in f["particles"] else []):
-            first = next(iter(g))
-            st = g[f"{first}/step"]
-            keep = int(np.searchsorted(st[:], last, side="right"))
-            if keep < st.shape[0]:
-                for name in g:
-                    if isinstance(g[name], h5py.Group) and "value" in g[name]:
-                        g[f"{name}/value"].resize(keep, axis=0)
-                g[f"{first}/time"].resize(keep, axis=0)
-                st.resize(keep, axis=0)
+        _trim_to_cells(f)
         if "gel" in f["particles"]:
             gs = f["particles/gel/position/step"]
             self._last_gel_step = int(gs[-1]) if gs.shape[0] else None
 
-    @staticmethod
-    def _repair(f):
-        groups = []
-        if "particles" in f:
-            groups += [f[f"particles/{g}"] for g in f["particles"]]
-        if "observables" in f:
-            groups.append(f["observables"])
-        for g in groups:
-            for name in g:
-                el = g[name]
-                if not isinstance(el, h5py.Group) or "step" not in el or "value" not in el:
-                    continue
-                T = el["step"].shape[0]
-                if el["time"].shape[0] > T:
-                    el["time"].resize(T, axis=0)
-                if el["value"].shape[0] > T:
-                    el["value"].resize(T, axis=0)
 
     # -- writing -----------------------------------------------------------
     def _flush(self):
@@ -581,14 +639,61 @@ class H5MDWriter:
         st.resize(T + 1, axis=0)
         st[T] = step
 
+    def _extended(self):
+        """``(dataset, shape)`` of every dataset that a frame extends, and
+        whether the gel group exists (what :meth:`_rollback` restores)."""
+        groups = [("particles/cells", CELL_ELEMENTS), ("observables", OBSERVABLES)]
+        had_gel = "gel" in self.file["particles"]
+        if had_gel:
+            groups.append(("particles/gel", GEL_ELEMENTS))
+        out = []
+        for gpath, names in groups:
+            vals, st, tm = self._handles(gpath, list(names))
+            out += [(d, d.shape) for d in (*vals.values(), st, tm)]
+        return out, had_gel
+
+    def _rollback(self, saved):
+        """Undo a frame cut by an exception (Ctrl-C, a full disk, a failed
+        stress): every dataset back to its length and width before it, a
+        gel group it created removed, so the file and this writer hold the
+        complete frames only and stay aligned."""
+        shapes, had_gel = saved
+        for d, shape in shapes:
+            if d.shape != shape:
+                d.resize(shape)
+        if not had_gel and "gel" in self.file["particles"]:
+            del self.file["particles/gel"]
+            self._cache.pop("particles/gel", None)
+        self.file.flush()
+
     def __call__(self):
-        """Write one frame of the current state of ``dyn.atoms``."""
+        """Write one frame of the current state of ``dyn.atoms``.
+
+        A frame is written whole or not at all: an exception while it is
+        written (an interrupt included) restores the file to the frames
+        before it and is raised again."""
         if self.file is None or not self.file.id.valid:
             raise ValueError(f"H5MDWriter for {self.path!r} is closed")
         dyn = self.dyn
         step = int(dyn.nsteps)
         if self._last_step is not None and step <= self._last_step:
             return
+        saved = self._extended()
+        try:
+            self._write(dyn, step)
+        except BaseException as exc:
+            try:
+                self._rollback(saved)
+            except Exception as err:  # noqa: BLE001 - the first exception is what matters
+                exc.add_note(f"H5MDWriter: undoing the cut frame of step {step} in "
+                             f"{self.path} failed too ({err!r}); "
+                             f"asefilm.h5md.repair(path) drops it")
+            raise
+        self._last_step = step
+        self.nframes_written += 1
+        self._flush()
+
+    def _write(self, dyn, step):
         t = float(dyn.time)
         atoms = dyn.atoms
         a = atoms.arrays
@@ -628,9 +733,6 @@ class H5MDWriter:
                 and (self._last_gel_step is None or step > self._last_gel_step):
             self._write_gel(atoms, sig, cells, step, t)
         self._append("particles/cells", list(CELL_ELEMENTS), vals, n, step, t)
-        self._last_step = step
-        self.nframes_written += 1
-        self._flush()
 
     def _write_gel(self, atoms, sig, cells, step, t):
         gel = np.flatnonzero(atoms.arrays["species"] == GEL)
@@ -733,10 +835,14 @@ def read_frame(path, k=-1, *, stress=False) -> Atoms:
     with every per-agent array of :mod:`asefilm.agents` (``anchored`` False,
     directors renormalised to unit length after float32 storage), velocities
     (um/s) and ``info`` ``time`` (s), ``step``, ``next_cell_id`` (largest id +
-    1), ``scene`` and ``seed``.  A run restarts from it::
+    1), ``scene``, ``seed`` and ``terms`` (the calculator's interaction terms,
+    when the file has them).  A run of cells (and substrate) restarts from it
+    (the gel's network is not in the file; a gel scene is rebuilt from its
+    scene function)::
 
         atoms = read_frame("run.h5", -1)
-        atoms.calc = BiofilmCalculator(read_parameters("run.h5"))
+        atoms.calc = BiofilmCalculator(read_parameters("run.h5"),
+                                       terms=atoms.info.get("terms"))
         dyn = OverdampedDynamics(atoms, timestep=0.5, seed=2)
         dyn.nsteps = atoms.info["step"]      # continue the step numbering
         writer = H5MDWriter("run.h5", dyn, mode="a")
@@ -832,6 +938,10 @@ def read_frame(path, k=-1, *, stress=False) -> Atoms:
         scene = par.get("scene")
         if scene is not None:
             atoms.info["scene"] = scene.decode() if isinstance(scene, bytes) else str(scene)
+        terms = par.get("terms")
+        if terms is not None:
+            atoms.info["terms"] = list(json.loads(terms.decode() if isinstance(terms, bytes)
+                                                  else terms))
         seed = par.get("seed")
         if seed is not None:
             seed = json.loads(seed.decode() if isinstance(seed, bytes) else seed)

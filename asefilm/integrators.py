@@ -61,7 +61,8 @@ class ImplicitSolveError(SimulationUnstable):
 
 
 class _TooFar(Exception):
-    """An iterate of an implicit solve moves a point beyond ``max_displacement``."""
+    """An iterate of an implicit solve moves a point beyond ``max_displacement``;
+    ``args[0]``: the trial point (the solver's variables)."""
 
 
 def _rotate(u, theta):
@@ -147,7 +148,7 @@ def _lbfgs(fun, y, gtol, maxiter, m=LBFGS_MEMORY, fnoise=0.0, maxfar=3, start=No
                 if trial == 0:
                     nfar += 1
                     if nfar >= maxfar:
-                        raise _TooFar
+                        raise _TooFar(y1)
                 t *= 0.5
                 continue
             if trial == 0:
@@ -364,7 +365,10 @@ class HeunDynamics(_Scheme):
             h = min(max(h, self.min_timestep), self.dt)
             if smax > 0 and math.isfinite(smax):
                 h = min(h, self.max_displacement / smax)
+        planned = h
         h = self._clip_to_stop(h)
+        cut = h < planned  # shortened only to land on a stop time
+        rejected = False
         x0 = atoms.positions.copy()
         u0 = atoms.arrays["director"].copy()
         while True:
@@ -380,18 +384,21 @@ class HeunDynamics(_Scheme):
             err = float(np.max(e / (self.atol + self.rtol * d))) if n else 0.0
             if not math.isfinite(err):
                 self._set_state(x0, u0)
-                self._check(F1, M1, np.full(n, np.inf), h)
+                # the agents whose stages are not finite are the ones named
+                self._check(F1, M1, np.where(np.isfinite(e), 0.0, np.inf), h)
             if not self.adaptive or err <= 1.0:
                 break
             self.nrejected += 1
+            rejected = True
             if h <= self.min_timestep * (1 + 1e-12):
                 self._set_state(x0, u0)
+                i = int(np.argmax(e / (self.atol + self.rtol * d)))
                 raise SimulationUnstable(
                     f"step {self.nsteps} (t = {self.time:.6g} s): the local error "
                     f"{err:.3g} x tolerance persists at min_timestep = {self.min_timestep:.3g} s "
-                    f"(atol = {self.atol:.3g} um, rtol = {self.rtol:.3g}); agent "
-                    f"{int(np.argmax(e))} moves fastest. Raise growth_speedup or the "
-                    "tolerances, or lower min_timestep.")
+                    f"(atol = {self.atol:.3g} um, rtol = {self.rtol:.3g}); agent {i} (cell id "
+                    f"{int(atoms.arrays['cell_id'][i])}) has the largest error, {e[i]:.3g} um. "
+                    "Raise growth_speedup or the tolerances, or lower min_timestep.")
             h = max(self.min_timestep, h * max(0.2, 0.9 * err ** -0.5))
         speed = step_displacements(n, vh, wh, 2.0 * lever, 1.0)
         self._set_state(x0, u0)  # a failed check leaves the last good state
@@ -399,10 +406,15 @@ class HeunDynamics(_Scheme):
         self._set_state(x0 + h * vh, _rotate(u0, h * wh))
         self.last_error = err
         if self.adaptive:
-            en = max(err, 1e-10)
-            fac = 0.9 * en ** -0.35 * self._err_prev ** 0.2
-            self._h = min(self.dt, max(self.min_timestep, h * min(5.0, max(0.2, fac))))
-            self._err_prev = en
+            if cut and not rejected:
+                # shortened only to land on a stop time: the plan stands, and
+                # the error of the short step says nothing of the next one
+                self._h = planned
+            else:
+                en = max(err, 1e-10)
+                fac = 0.9 * en ** -0.35 * self._err_prev ** 0.2
+                self._h = min(self.dt, max(self.min_timestep, h * min(5.0, max(0.2, fac))))
+                self._err_prev = en
         self._finish_step(vh, wh, h)
 
 
@@ -784,6 +796,41 @@ class ImplicitDynamics(_Scheme):
         if len(rot):
             move[sysd["tpos"][sysd["irot"]]] += rot  # every rotating cell translates too
         return float(move.max()) if len(move) else 0.0
+
+    def _worst_agents(self, q, sysd, x0, u0, E0, residual, count=3):
+        """The agents of a failed try, for its message: the ``count`` largest
+        residuals (pN, torques at the tip) when ``residual``, else the
+        largest moves (um) of the try ``q``; "" when ``q`` is unknown."""
+        if q is None or sysd is None:
+            return ""
+        nt = sysd["nt"]
+        qt = q[:nt].reshape(-1, 3)
+        qr = q[nt:].reshape(-1, 3)
+        imov, irot, tpos = sysd["imov"], sysd["irot"], sysd["tpos"]
+        if residual:
+            out = self._objective(q, sysd, x0, u0, E0)
+            if out[1] is None:
+                return ""
+            g = out[1]
+            value = np.linalg.norm(g[:nt].reshape(-1, 3), axis=1)
+            rr = np.linalg.norm(g[nt:].reshape(-1, 3), axis=1) / sysd["lever"]
+            if len(rr):
+                value[tpos[irot]] = np.maximum(value[tpos[irot]], rr)
+            what, unit = "residual", "pN"
+        else:
+            value = np.sqrt(np.einsum("ij,ij->i", qt, qt))
+            if len(irot):
+                value[tpos[irot]] += sysd["lever"] * np.sqrt(np.einsum("ij,ij->i", qr, qr))
+            what, unit = "move", "um"
+        if not len(value):
+            return ""
+        ids = self.atoms.arrays["cell_id"]
+        cell = self.atoms.arrays["species"] == CELL
+        top = np.argsort(-np.nan_to_num(value, nan=np.inf))[:count]
+        return f"largest {what}s: " + ", ".join(
+            f"agent {int(imov[k])} ("
+            + (f"cell id {int(ids[imov[k]])}" if cell[imov[k]] else "gel sphere")
+            + f") {value[k]:.3g} {unit}" for k in top)
 
     def _objective(self, q, sysd, x0, u0, E0):
         """``Phi(q)`` (pN um), its gradient (pN, pN um) and the residual norm (pN)."""
@@ -1304,9 +1351,14 @@ class ImplicitDynamics(_Scheme):
                 out = fun(y1)
                 if out[0] < 0.0:  # Phi(0) = 0; inf when too far
                     y0, start = y1, out
-        y, res, nit, stalled = _lbfgs(fun, y0, self.ftol, self.maxiter, m=self.memory,
-                                      fnoise=fnoise, start=start, precond=precond,
-                                      maxfar=self.TOO_FAR_ITERATIONS)
+        try:
+            y, res, nit, stalled = _lbfgs(fun, y0, self.ftol, self.maxiter, m=self.memory,
+                                          fnoise=fnoise, start=start, precond=precond,
+                                          maxfar=self.TOO_FAR_ITERATIONS)
+        except _TooFar as exc:  # the trial point in the step's unknowns, for a message
+            exc.q = exc.args[0] / s if exc.args else None
+            exc.sysd = sysd
+            raise
         self.niterations += nit
         if stalled and res > self.ftol:
             self.nnonsmooth += 1
@@ -1427,8 +1479,9 @@ class ImplicitDynamics(_Scheme):
             E0 = self._energy()
             try:
                 q, res, ok, sysd = self._solve(dt, xf, xm, x0, u0, E0)
-            except _TooFar:  # an iterate left the displacement bound: halve at once
+            except _TooFar as exc:  # an iterate left the displacement bound: halve at once
                 ok, res, dmax = True, float("nan"), float("inf")
+                q, sysd = exc.q, exc.sysd
             else:
                 nt = sysd["nt"]
                 qt = q[:nt].reshape(-1, 3)
@@ -1441,11 +1494,13 @@ class ImplicitDynamics(_Scheme):
                 self._explicit = True
                 return self._explicit_step()
             if 0.5 * dt < self.min_timestep:
+                who = self._worst_agents(q, sysd, x0, u0, E0, residual=not ok)
                 self._restore(saved)
                 why = (f"the largest residual is {res:.3g} pN > ftol = {self.ftol:.3g} pN "
                        f"after {self.maxiter} iterations" if not ok else
                        f"a point moves {'farther than' if math.isinf(dmax) else f'{dmax:.3g} um >'}"
                        f" max_displacement = {self.max_displacement:.3g} um")
+                why += f" ({who})" if who else ""
                 raise ImplicitSolveError(
                     f"step {self.nsteps} (t = {self.time:.6g} s): the implicit solve failed at "
                     f"dt = {dt:.3g} s, the smallest step allowed (min_timestep = "

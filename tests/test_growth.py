@@ -237,3 +237,25 @@ def test_run_until_stops_when_the_callback_returns_true():
     # anything but True (a truthy return of a progress function) does not stop
     assert dyn.run_until(max_steps=2, callback=lambda d: 1) == "steps"
     assert dyn.nsteps == 5
+
+
+def test_daughters_born_past_lmax_divide_at_birth_and_grow_over_the_step():
+    """A mother held back beyond 2 Lmax + 2R: her daughters are born past
+    Lmax and divide at once; the granddaughters are born at the step's start
+    and grow over the whole step (no time before the step, none lost)."""
+    k = 4 * P.R / 3
+    L = 2 * P.Lmax + 3 * P.R  # daughters of 0.5 L - R = Lmax + R/2
+    atoms = make_cells([[0, 0, 0]], [[1, 0, 0]], [L], P, growth_rates=[P.gamma0])
+    g = Growth(P, np.random.default_rng(0))
+    t, dt = 1000.0, 10.0
+    assert g(atoms, t, dt) == 3
+    np.testing.assert_array_equal(atoms.arrays["birth_time"], t)
+    L0 = 0.5 * (0.5 * L - P.R) - P.R
+    grown = np.log((atoms.arrays["length"] + k) / (L0 + k)) / atoms.arrays["growth_rate"]
+    np.testing.assert_allclose(grown, dt, rtol=1e-9)
+    # a zero rate at exactly Lmax divides at once too (no 0/0)
+    b = make_cells([[0, 0, 0]], [[1, 0, 0]], [P.Lmax], P, growth_rates=[0.0])
+    with np.errstate(all="raise"):
+        assert Growth(P, np.random.default_rng(0))(b, 0.0, 5.0) == 1
+    np.testing.assert_array_equal(b.arrays["birth_time"], 0.0)
+    assert np.all(np.isfinite(b.arrays["length"]))

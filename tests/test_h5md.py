@@ -269,8 +269,9 @@ def test_read_frame_restarts_the_run(traj):
     assert atoms.info["time"] == dyn.time and atoms.info["step"] == dyn.nsteps
     assert atoms.info["next_cell_id"] == ref.info["next_cell_id"]
     assert atoms.info["scene"] == "cluster" and atoms.info["seed"] == 3
+    assert atoms.info["terms"] == ["cell_cell"]
     params = read_parameters(traj.p64)
-    atoms.calc = BiofilmCalculator(params)
+    atoms.calc = BiofilmCalculator(params, terms=atoms.info["terms"])
     np.testing.assert_allclose(atoms.get_forces(), ref.calc.get_forces(ref), rtol=1e-12,
                                atol=1e-12 * np.abs(ref.calc.get_forces(ref)).max())
     new = OverdampedDynamics(atoms, timestep=0.5, seed=9, growth_speedup=100)
@@ -513,6 +514,8 @@ def test_gel_group(tmp_path, within, want):
      "gel_interval must be None or an integer >= 1 (steps), got 0"),
     ({"gel_within": -1.0}, ValueError,
      "gel_within must be None or a finite distance > 0 um, got -1.0"),
+    ({"gel_within": True}, ValueError,
+     "gel_within must be None or a finite distance > 0 um, got True"),
     ({"compression": "zstd"}, ValueError,
      "compression must be one of [None, 'gzip', 'lzf'], got 'zstd'"),
     ({"dtype": "float16"}, ValueError,
@@ -626,3 +629,119 @@ def test_good_file_reads(good):
     _, p = good
     assert count_frames(p) == 4
     assert len(open_trajectory(p).trajectory) == 4
+
+
+def test_resume_refuses_other_terms_and_scene(tmp_path):
+    p = str(tmp_path / "terms.h5")
+    H5MDWriter(p, make_dyn()).close()
+    atoms = cluster()
+    atoms.calc = BiofilmCalculator(Parameters(), terms=("cell_cell", "cell_substrate"))
+    other = OverdampedDynamics(atoms, timestep=0.5, seed=3, growth_speedup=100)
+    with pytest.raises(TrajectoryError, match=re.escape(
+            "cannot resume: the calculator's terms ['cell_cell', 'cell_substrate'] differ "
+            "from the file's ['cell_cell']")):
+        H5MDWriter(p, other, mode="a")
+    atoms = cluster()
+    atoms.info["scene"] = "another"
+    renamed = OverdampedDynamics(atoms, timestep=0.5, seed=3, growth_speedup=100)
+    with pytest.raises(TrajectoryError, match=re.escape(
+            "cannot resume: the scene 'another' differs from the file's 'cluster'")):
+        H5MDWriter(p, renamed, mode="a")
+
+
+def test_resume_a_file_with_a_gel_group(tmp_path):
+    dyn, stress = gel_scene()
+    p = str(tmp_path / "gel-resume.h5")
+    with H5MDWriter(p, dyn, gel_interval=2, dtype="float64") as w:
+        for k in range(3):
+            dyn.nsteps, dyn.time = k, 0.5 * k
+            w()
+    with h5py.File(p, "r+") as f:  # a gel frame cut after its values, as by a crash
+        f["particles/gel/position/value"].resize(3, axis=0)
+    with H5MDWriter(p, dyn, mode="a", gel_interval=2, dtype="float64") as w:
+        for k in range(3, 7):
+            dyn.nsteps, dyn.time = k, 0.5 * k
+            w()
+    with h5py.File(p, "r") as f:
+        g = f["particles/gel"]
+        assert g["position/step"][:].tolist() == [0, 2, 4, 6]
+        assert g["position/value"].shape[0] == 4
+        assert f["particles/cells/position/step"][:].tolist() == list(range(7))
+        assert f["observables/n_cells/step"][:].tolist() == list(range(7))
+
+
+def _cut_append(w, widen):
+    """An ``_append`` that leaves a frame half written and is interrupted."""
+    def cut(gpath, names, values, n, step, time):
+        vals, st, tm = w._handles(gpath, names)
+        v = vals[names[0]]
+        if widen:
+            v.resize(v.shape[1] + 7, axis=1)
+        v.resize(v.shape[0] + 1, axis=0)
+        tm.resize(tm.shape[0] + 1, axis=0)
+        raise KeyboardInterrupt
+    return cut
+
+
+@pytest.mark.parametrize("widen", [False, True])
+def test_an_interrupted_frame_is_undone_and_the_writer_goes_on(tmp_path, widen):
+    dyn, stress = gel_scene()
+    p = str(tmp_path / "cut.h5")
+    w = H5MDWriter(p, dyn, gel_interval=2, dtype="float64")
+    w()
+    dyn.nsteps, dyn.time = 1, 0.5
+    w()
+    with h5py.File(p, "r") as f:
+        before = {n: f[n].shape for n in ("particles/cells/position/value",
+                                          "particles/cells/id/value", "observables/n_cells/value")}
+    dyn.nsteps, dyn.time = 2, 1.0  # a gel step too: the gel frame is undone with it
+    w._append, orig = _cut_append(w, widen), w._append
+    with pytest.raises(KeyboardInterrupt):
+        w()
+    assert count_frames(p) == 2 and read_frame(p, -1).info["step"] == 1
+    with h5py.File(p, "r") as f:
+        assert {n: f[n].shape for n in before} == before
+        assert f["observables/n_cells/step"][:].tolist() == [0, 1]
+        assert f["particles/gel/position/step"][:].tolist() == [0]
+        assert f["particles/gel/position/value"].shape[0] == 1
+    w._append = orig
+    w()  # the same step again, then on
+    dyn.nsteps, dyn.time = 3, 1.5
+    w()
+    w.close()
+    with h5py.File(p, "r") as f:
+        assert f["particles/cells/position/step"][:].tolist() == [0, 1, 2, 3]
+        assert f["observables/n_cells/step"][:].tolist() == [0, 1, 2, 3]
+        assert f["particles/gel/position/step"][:].tolist() == [0, 2]
+    assert len(open_trajectory(p).trajectory) == 4
+
+
+def test_repair_drops_a_frame_cut_mid_write(tmp_path):
+    from asefilm.h5md import repair
+    dyn = make_dyn()
+    p = str(tmp_path / "cut.h5")
+    with H5MDWriter(p, dyn) as w:
+        dyn.attach(w, interval=20)
+        dyn.run(100)
+    with h5py.File(p, "r+") as f:  # cut after the time, before the step: still readable
+        f["particles/cells/position/time"].resize(7, axis=0)
+    assert count_frames(p) == 6 and read_frame(p, -1).info["step"] == 100
+    with h5py.File(p, "r+") as f:  # cut while the particle axis was widened
+        v = f["particles/cells/director/value"]
+        v.resize(v.shape[1] + 5, axis=1)
+        v.resize(7, axis=0)
+        f["observables/n_cells/value"].resize(7, axis=0)
+    with pytest.raises(TrajectoryError, match=re.escape("asefilm.h5md.repair(path) drops it")):
+        count_frames(p)
+    assert repair(p) == 6
+    assert count_frames(p) == 6 and len(open_trajectory(p).trajectory) == 6
+    with h5py.File(p, "r") as f:
+        widths = {f[f"particles/cells/{n}/value"].shape[1] for n in CELL_ELEMENTS}
+        assert len(widths) == 1
+        assert f["particles/cells/position/time"].shape == (6,)
+        assert f["observables/n_cells/value"].shape == (6,)
+    atoms = read_frame(p, -1)
+    assert len(atoms) == dyn.n_cells
+    np.testing.assert_allclose(atoms.positions, dyn.atoms.positions, rtol=F32)
+    with pytest.raises(FileNotFoundError):
+        repair(str(tmp_path / "none.h5"))

@@ -1,11 +1,13 @@
 """Integration schemes: order of accuracy, energy decrease, agreement, contracts."""
 import math
+import re
 
 import numpy as np
 import pytest
 from ase.calculators.calculator import all_changes
 
-from asefilm import BiofilmCalculator, Growth, OverdampedDynamics, Parameters, make_cells
+from asefilm import (BiofilmCalculator, Growth, OverdampedDynamics, Parameters, make_cells,
+                     scenes)
 from asefilm.dynamics import SimulationUnstable
 from asefilm.integrators import (EulerDynamics, HeunDynamics, ImplicitDynamics,
                                  _left_jacobian_T, _rotate)
@@ -571,3 +573,41 @@ def test_lbfgs_leaves_a_domain_whose_minimum_lies_outside_after_maxfar_iteration
     y, res, nit, stalled = _lbfgs(fun, np.zeros(3), 1e-10, 100, maxfar=1)
     assert res <= 1e-10 and not stalled
     np.testing.assert_allclose(y, [0.5, -0.25, 0.1], atol=1e-10)
+
+
+def test_heun_step_cut_to_a_stop_time_keeps_its_plan():
+    """A step shortened only to land on a requested time does not shrink the
+    next steps (the controller's plan stands, as for the implicit scheme)."""
+    def steps_to_400(stops):
+        atoms = scenes.free_growth(seed=0)
+        dyn = HeunDynamics(atoms, 60.0, growth_speedup=1e3, seed=3)
+        for T in stops:
+            dyn.run_until(time=T)
+        n0 = dyn.nsteps
+        dyn.run_until(time=400.0)
+        return dyn.nsteps - n0
+    # the stop 1e-7 s after 100 s costs that one tiny step, not a climb back
+    assert steps_to_400([100.0, 100.0 + 1e-7]) == steps_to_400([100.0])
+
+
+def test_heun_names_the_agent_whose_force_is_not_finite():
+    atoms = scenes.free_growth(seed=0)
+    dyn = HeunDynamics(atoms, 60.0, growth_speedup=1e3, seed=3)
+    dyn.run_until(n_cells=4)
+    bad = 2
+    stage = dyn._stage
+    calls = []
+
+    def corrupt(xf, xm):  # the corrector stage of agent 2 goes bad
+        F, M, (v, w) = stage(xf, xm)
+        calls.append(1)
+        if len(calls) == 2:
+            F, v = F.copy(), v.copy()
+            F[bad] = np.nan
+            v[bad] = np.nan
+        return F, M, (v, w)
+    dyn._stage = corrupt
+    cid = int(atoms.arrays["cell_id"][bad])
+    with pytest.raises(SimulationUnstable, match=re.escape(
+            f"agent {bad} (cell id {cid}) has non-finite force or torque")):
+        dyn.step()

@@ -406,12 +406,32 @@ def test_stable_step_below_the_floor_names_the_stiffest_agent():
     v, w = dyn.velocities(atoms.get_forces(), atoms.calc.get_property("torques", atoms))
     speed = np.linalg.norm(v, axis=1) + 0.5 * L * np.linalg.norm(w, axis=1)
     dt = min(1.0, 1.0 / lam.max(), 0.5 * dyn.max_displacement / speed.max())
+    assert dt == 1.0 / lam.max()  # the stiffness bound is the one that binds here
     with pytest.raises(SimulationUnstable) as exc:
         dyn.run(1)
     assert str(exc.value) == (
-        f"step 0 (t = 0 s): the stable step {dt:.3g} s fell below min_timestep = 0.5 s; agent "
-        f"{i} (cell id {i}) has contact stiffness {K[i]:.3g} pN/um and the fastest point moves "
-        f"at {speed.max():.3g} um/s (overlaps deep in the hard core or forces out of bounds).")
+        f"step 0 (t = 0 s): the stable step {dt:.3g} s fell below min_timestep = 0.5 s, set by "
+        f"agent {i} (cell id {i}): it has contact stiffness {K[i]:.3g} pN/um: overlaps deep in "
+        f"the hard core.")
+
+
+def test_stable_step_below_the_floor_names_the_agent_of_the_bound_that_binds():
+    """The speed bound, then the growth bound, each named with its agent."""
+    atoms = make_cells([[0, 0, 0], [0, 5.0, 0], [0, 10.0, 0]], [[1, 0, 0]] * 3, 2.0, P,
+                       growth_rates=[P.gamma0] * 3)
+    atoms.calc = BiofilmCalculator(P)
+    dyn = OverdampedDynamics(atoms, 1.0, noise=False, min_timestep=0.5)
+    speed = np.array([0.0, 10.0, 1.0])  # agent 1 at 10 um/s: dt = 0.075 s
+    with pytest.raises(SimulationUnstable, match=re.escape(
+            "set by agent 1 (cell id 1): its fastest point moves at 10 um/s (contact "
+            "stiffness 0 pN/um): forces out of bounds.")):
+        dyn.stable_timestep(speed=speed)
+    atoms.arrays["growth_rate"][2] = 1.0  # tips at 1 * (L + 4R/3) um/s
+    tip = 2.0 + 4 * P.R / 3
+    with pytest.raises(SimulationUnstable, match=re.escape(
+            f"set by agent 2 (cell id 2): its length grows at {tip:.3g} um/s (growth rate 1 "
+            f"1/s): a growth rate out of bounds.")):
+        dyn.stable_timestep(speed=np.zeros(3))
 
 
 def test_public_stable_timestep_without_speed_reports_the_floor():
@@ -816,8 +836,9 @@ def test_unstable_run_names_step_agent_and_cause_and_leaves_a_readable_file(tmp_
                  r"um\. Agents most affected: \[[0-9, ]+\]\. The step is too large")
     else:
         dyn = OverdampedDynamics(atoms, 5.0, seed=0, min_timestep=0.05)
-        cause = (r"the stable step [0-9.e+-]+ s fell below min_timestep = 0\.05 s; agent [01] "
-                 r"\(cell id [12]\) has contact stiffness [0-9.e+-]+ pN/um and the fastest point")
+        cause = (r"the stable step [0-9.e+-]+ s fell below min_timestep = 0\.05 s, set by "
+                 r"agent [01] \(cell id [12]\): it has contact stiffness [0-9.e+-]+ pN/um: "
+                 r"overlaps deep in the hard core")
     p = tmp_path / "unstable.h5"
     seen = []
     with H5MDWriter(p, dyn) as writer:
@@ -842,3 +863,32 @@ def test_unstable_run_names_step_agent_and_cause_and_leaves_a_readable_file(tmp_
     last = read_frame(p, -1)
     assert last.info["step"] == k and len(last) == 2
     np.testing.assert_allclose(last.positions, atoms.positions, rtol=2.0 ** -24, atol=1e-6)
+
+
+def test_a_failed_implicit_solve_names_its_agents():
+    """The message names the agents of the largest residuals (a solve that
+    does not converge) or of the largest moves (a try beyond max_displacement)."""
+    atoms = scenes.free_growth(seed=0)
+    dyn = ImplicitDynamics(atoms, 30.0, ftol=1.0, growth_speedup=1000, seed=1)
+    dyn.run_until(n_cells=3)
+    dyn.ftol, dyn.maxiter, dyn.min_timestep = 1e-12, 1, 10.0
+    with pytest.raises(ImplicitSolveError, match=r"after 1 iterations \(largest residuals: "
+                       r"agent \d \(cell id \d+\) [0-9.e+-]+ pN, agent \d \(cell id \d+\) "
+                       r"[0-9.e+-]+ pN, agent \d \(cell id \d+\) [0-9.e+-]+ pN\)"):
+        dyn.step()
+    dyn.ftol, dyn.maxiter, dyn.max_displacement = 1.0, 200, 1e-9
+    with pytest.raises(ImplicitSolveError, match=r"max_displacement = 1e-09 um \(largest "
+                       r"moves: agent \d \(cell id \d+\) [0-9.e+-]+ um"):
+        dyn.step()
+
+
+def test_a_gel_without_cells_steps_with_the_substrate_term():
+    """G-II's gel alone (before a cell is seeded): the substrate friction of
+    no cells is empty, not an error."""
+    atoms = scenes.sandwiched(seed=0, gel_extent=(10.0, 10.0, 6.5))
+    assert "cell_substrate" in atoms.calc.terms
+    gel = atoms[atoms.arrays["species"] == GEL]
+    gel.calc = atoms.calc
+    dyn = OverdampedDynamics(gel, timestep=1.0, growth=False, growth_speedup=1e3)
+    dyn.run(1)
+    assert dyn.time > 0 and np.all(np.isfinite(gel.positions))
