@@ -120,6 +120,14 @@ class CellAnalysis(AnalysisBase):
         return x, data
 
 
+def _real(name, v, allowed):
+    """``v`` as a float if it is a real number (not bool), else TypeError."""
+    a = None if isinstance(v, (str, bytes)) else np.asarray(v)
+    if a is None or a.ndim != 0 or a.dtype.kind not in "iuf":
+        raise TypeError(f"bins: {name}={v!r} must be {allowed}, got {type(v).__name__}")
+    return float(a)
+
+
 class CylindricalBins:
     """Cylindrical (r, theta, z) bins about an axis through a centre.
 
@@ -149,6 +157,7 @@ class CylindricalBins:
     def __init__(self, dr=1.0, dz=1.0, dtheta=np.pi / 4, r_max=None, z_range=None,
                  centre="centroid", axis=(0.0, 0.0, 1.0)):
         for name, v in (("dr", dr), ("dz", dz), ("dtheta", dtheta)):
+            v = _real(name, v, "a positive finite number")
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"bins: {name}={v!r} must be a positive finite number")
         nt = 2 * np.pi / dtheta
@@ -181,6 +190,7 @@ class CylindricalBins:
             self._set_z(z_range)
 
     def _set_r(self, r_max):
+        r_max = _real("r_max", r_max, "a positive number in um")
         n = r_max / self.dr
         if not (np.isfinite(r_max) and r_max > 0) or abs(n - round(n)) > 1e-9 * max(n, 1):
             raise ValueError(f"bins: r_max={r_max!r} um is not a positive whole number of "
@@ -189,7 +199,15 @@ class CylindricalBins:
         self.nr = int(round(n))
 
     def _set_z(self, z_range):
-        z0, z1 = (float(v) for v in z_range)
+        try:
+            z = np.asarray(z_range)
+        except ValueError:
+            z = np.asarray(None)
+        if z.shape != (2,) or z.dtype.kind not in "iuf":
+            exc = ValueError if z.dtype.kind in "iuf" else TypeError
+            raise exc(f"bins: z_range={z_range!r} must be a pair (z_lo, z_hi) of numbers "
+                      f"in um")
+        z0, z1 = (float(v) for v in z)
         n = (z1 - z0) / self.dz
         if not (np.isfinite(z0) and np.isfinite(z1) and z1 > z0) or \
                 abs(n - round(n)) > 1e-9 * max(n, 1):
@@ -200,13 +218,18 @@ class CylindricalBins:
 
     def fit(self, x):
         """Fill ``r_max`` and ``z_range`` left None from cells at ``x`` (N, 3)
-        with one bin of margin."""
+        with one bin of margin: an empty bin beyond the bin of the outermost
+        cell (above and below in z), so every cell lies at least one bin
+        width inside the grid."""
         r, _, z = self.coordinates(x)
         if self.r_max is None:
-            self._set_r(self.dr * (np.floor(r.max() / self.dr) + 1))
+            self._set_r(self.dr * (np.floor(r.max() / self.dr) + 2))
         if self.z_range is None:
-            self._set_z((self.dz * (np.floor(z.min() / self.dz) - 1),
-                         self.dz * (np.floor(z.max() / self.dz) + 1)))
+            z0 = self.dz * (np.floor(z.min() / self.dz) - 1)
+            if np.floor((z.min() - z0) / self.dz) < 1:  # rounding put it in the first bin
+                z0 -= self.dz
+            top = np.floor((z.max() - z0) / self.dz)  # the highest cell's bin, as in index
+            self._set_z((z0, z0 + self.dz * (top + 2)))
         return self
 
     @property
@@ -335,7 +358,7 @@ class _Binned:
         self.results.n_outside[i] = np.count_nonzero(~inside)
         for q, v in values.items():
             v = np.asarray(v, dtype=float)[inside]
-            ok = np.all(np.isfinite(v.reshape(len(v), -1)), axis=1)
+            ok = np.all(np.isfinite(v), axis=tuple(range(1, v.ndim)))  # also for no cell
             self.results[f"bin_sum_{q}"][i] = binned_sum(flat[ok], nb, v[ok]).reshape(
                 b.shape + v.shape[1:])
             self.results[f"bin_n_{q}"][i] = binned_sum(flat[ok], nb).reshape(b.shape)

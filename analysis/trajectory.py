@@ -42,8 +42,12 @@ _TYPE_NAMES = {0: "cell", 1: "gel"}
 
 
 def _check_path(filename):
-    """Validate the file and return its layout (raises TrajectoryError)."""
+    """Validate the file and return its layout (raises TrajectoryError, also
+    for a file without frames, which MDAnalysis cannot open)."""
     with open_checked(filename) as (_, layout):
+        if layout["n_frames"] == 0:
+            raise TrajectoryError(f"{filename}: the trajectory has no frames; write at "
+                                  f"least one frame before opening it")
         return layout
 
 
@@ -200,7 +204,8 @@ def open_trajectory(path) -> "mda.Universe":
     FileNotFoundError
         If ``path`` does not exist.
     TrajectoryError
-        If the file is not an asefilm H5MD trajectory (the message says why).
+        If the file is not an asefilm H5MD trajectory or has no frames (the
+        message says why).
 
     Examples
     --------

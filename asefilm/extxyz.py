@@ -41,13 +41,21 @@ removed; OVITO's XYZ reader maps ``pos``, ``species``, ``id`` and ``Radius``
 by itself, and the file column mapping dialog assigns the others if an
 OVITO version does not map them automatically.  Floats are written with 17
 significant digits, so ``ase.io.read`` gives back the exact float64 values.
+The comment line carries ``time``, ``step``, ``scene`` and ``seed`` where
+``atoms.info`` has them: floats as Python's round-trip ``repr`` (``0.0``, so
+they read back as floats), strings quoted with ``"`` and ``\\`` escaped, and
+strings that ASE would read as something else (empty, numbers, ``T``/``F``,
+line breaks) as ASE's ``_JSON "..."`` values, so ``ase.io.read`` gives back
+the exact strings.
 """
 from __future__ import annotations
 
+import json
 import os
 
 import numpy as np
 from ase import Atoms
+from ase.io.extxyz import key_val_str_to_dict
 
 __all__ = ["write_extxyz", "director_to_quaternion", "quaternion_to_matrix",
            "ovito_stress", "stress_from_ovito"]
@@ -119,6 +127,18 @@ def _fmt_float(a):
     return np.char.mod("%.17g", a)
 
 
+def _info_str(key, v):
+    """``key=value`` of the string ``v`` that ``ase.io.read`` reads back as ``v``."""
+    def quote(s):
+        return '"' + s.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+    pair = f"{key}={quote(v)}"
+    back = key_val_str_to_dict(pair).get(key)
+    if not (v.isprintable() and isinstance(back, str) and back == v):
+        pair = f"{key}={quote('_JSON ' + json.dumps(v))}"  # ASE parses it to v
+    return pair
+
+
 def _frame_text(atoms, stress, k):
     n = len(atoms)
     for name in _NEEDED:
@@ -151,9 +171,9 @@ def _frame_text(atoms, stress, k):
         if key in atoms.info:
             v = atoms.info[key]
             if isinstance(v, str):
-                info.append(f'{key}="{v}"')
+                info.append(_info_str(key, v))
             elif isinstance(v, (float, np.floating)):
-                info.append(f"{key}={float(v):.17g}")
+                info.append(f"{key}={float(v)!r}")
             else:
                 info.append(f"{key}={int(v)}")
     info.append('pbc="F F F"')

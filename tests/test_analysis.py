@@ -1,4 +1,6 @@
 """Physics and contracts of the asefilm.analysis classes on synthetic frames."""
+import re
+
 import numpy as np
 import pytest
 
@@ -564,3 +566,63 @@ def test_binned_sum_of_no_cells_is_zero():
     out = binned_sum(np.zeros(0, np.int64), 4, np.zeros((0, 3, 3)))
     assert out.shape == (4, 3, 3) and np.all(out == 0)
     assert binned_sum(np.zeros(0, np.int64), 3).tolist() == [0, 0, 0]
+
+
+@pytest.mark.parametrize("make", [
+    lambda u, b: Density(u, bins=b),
+    lambda u, b: NematicOrder(u, bins=b),
+    lambda u, b: StressState(u, bins=b),
+    lambda u, b: RotationSpeed(u, source="angular_velocity", bins=b),
+], ids=["Density", "NematicOrder", "StressState", "RotationSpeed"])
+def test_frame_with_no_cell_in_the_bins_gives_empty_bins(make):
+    # frame 0: both cells inside the grid; frame 1: both outside (r = 5 > r_max)
+    n = np.array([[1.0, 0, 0], [0, 1.0, 0]])
+    kw = dict(radius=np.full(2, 0.5), stress=np.tile(-np.eye(3), (2, 1, 1)),
+              angular_velocity=np.tile([0.0, 0.0, 0.01], (2, 1)))
+    x0 = np.array([[0.5, 0, 0.5], [0, 0.5, 0.5]])
+    x1 = np.array([[5.0, 0, 0.5], [0, 5.0, 0.5]])
+    u = universe_from_frames([frame(x0, n, time=0.0, **kw), frame(x1, n, time=1.0, **kw)])
+    bins = CylindricalBins(r_max=1.0, z_range=(0.0, 1.0), centre=np.zeros(3))
+    res = make(u, bins).run().results
+    assert res.n_outside.tolist() == [0, 2]
+    assert res.bin_count.tolist() == [[[2]], [[0]]]
+    q = next(k for k in res.binned if k != "count")
+    assert np.all(np.isfinite(res.binned[q][0])) and np.all(np.isnan(res.binned[q][1]))
+    np.testing.assert_array_equal(res.binned_mean[q], res.binned[q][0])
+
+
+def test_fitted_bins_keep_one_empty_bin_around_cells_on_bin_edges():
+    # points exactly on multiples of the bin widths, where float rounding of
+    # floor(z / dz) * dz used to leave the outermost cell on or beyond the edge
+    for d in (0.1, 0.3, 0.7, 1.0, 1 / 3):
+        k = np.arange(-60, 61)
+        x = np.c_[k * d, -np.abs(k[::-1]) * d, k[::-1] * d]
+        for pts in [x, x[k >= 0], x[:1], np.array([[53.2, -35.0, 16.8]])]:
+            b = CylindricalBins(dr=d, dz=d, centre=np.zeros(3)).fit(pts)
+            ir, _, iz, inside, _ = b.index(pts)
+            assert inside.all(), (d, pts[~inside])
+            # one empty bin beyond the outermost cell in r and above and below in z
+            assert ir.max() <= b.nr - 2 and 1 <= iz.min() and iz.max() <= b.nz - 2, d
+            r, _, z = b.coordinates(pts)
+            assert b.r_max - r.max() >= d * (1 - 1e-9)
+            assert z.min() - b.z_range[0] >= d * (1 - 1e-9)
+            assert b.z_range[1] - z.max() >= d * (1 - 1e-9)
+
+
+@pytest.mark.parametrize("kw, exc, msg", [
+    (dict(z_range=(0, 1, 2)), ValueError,
+     "bins: z_range=(0, 1, 2) must be a pair (z_lo, z_hi) of numbers in um"),
+    (dict(z_range=5), ValueError,
+     "bins: z_range=5 must be a pair (z_lo, z_hi) of numbers in um"),
+    (dict(z_range=("a", "b")), TypeError,
+     "bins: z_range=('a', 'b') must be a pair (z_lo, z_hi) of numbers in um"),
+    (dict(dr="1"), TypeError, "bins: dr='1' must be a positive finite number, got str"),
+    (dict(dz=None), TypeError, "bins: dz=None must be a positive finite number, got NoneType"),
+    (dict(dtheta=[1.0]), TypeError,
+     "bins: dtheta=[1.0] must be a positive finite number, got list"),
+    (dict(r_max="3"), TypeError, "bins: r_max='3' must be a positive number in um, got str"),
+    (dict(r_max=True), TypeError, "bins: r_max=True must be a positive number in um, got bool"),
+])
+def test_bins_argument_errors_name_the_argument(kw, exc, msg):
+    with pytest.raises(exc, match="^" + re.escape(msg) + "$"):
+        CylindricalBins(**kw)

@@ -1,6 +1,7 @@
 """asefilm.analysis on H5MD files: synthetic writer round trip, parallel
 backends, the command line."""
 import os
+import re
 import subprocess
 import sys
 
@@ -246,3 +247,25 @@ def test_simulated_run_matches_the_writers_observables(tmp_path):
     np.testing.assert_allclose(st.mean_tau_eq, obs["mean_tau_eq"], rtol=2e-6,
                                atol=1e-7 * np.abs(obs["mean_tau_eq"]).max())
     assert len(st.time) >= 3 and obs["n_cells"][-1] >= 4  # frames every 200 steps
+
+
+def test_trajectory_without_frames_is_a_trajectory_error(tmp_path):
+    import MDAnalysis as mda
+    from types import SimpleNamespace
+
+    from asefilm import H5MDWriter, Parameters, make_cells
+    from asefilm.h5md import TrajectoryError
+
+    p = Parameters()
+    atoms = make_cells([[0.0, 0, 0], [5.0, 0, 0]], [[1.0, 0, 0], [1.0, 0, 0]], 2.0, p)
+    dyn = SimpleNamespace(atoms=atoms, nsteps=0, time=0.0, dt=0.5, params=p,
+                          growth_speedup=1.0, noise=False,
+                          get_stresses=lambda: np.zeros((2, 3, 3)))
+    path = str(tmp_path / "empty.h5")
+    H5MDWriter(path, dyn).close()  # created, no frame written
+    msg = "^" + re.escape(f"{path}: the trajectory has no frames; write at least one "
+                          f"frame before opening it") + "$"
+    with pytest.raises(TrajectoryError, match=msg):
+        open_trajectory(path)
+    with pytest.raises(TrajectoryError, match=msg):
+        mda.Universe(path, path, topology_format="ASEFILM", format="ASEFILM")

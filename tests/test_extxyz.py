@@ -171,3 +171,33 @@ def test_errors(tmp_path):
     with pytest.raises(TypeError, match="^" + re.escape(
             "path must be a str or os.PathLike, got int") + "$"):
         write_extxyz(3, frames)
+
+
+@pytest.mark.parametrize("scene", ["", "two words", 'q"uote', "back\\slash", 'a\\"b"\\',
+                                   "1", "2.5", "1 2", "T", "x=y", "[1, 2]", "{a}", "'single'",
+                                   "_JSON 3", "tab\tand\nnewline"])
+def test_info_strings_round_trip_exactly(tmp_path, scene):
+    frames, _ = _frames()
+    a = frames[1]
+    a.info["scene"] = scene
+    p = str(tmp_path / "s.xyz")
+    write_extxyz(p, [a, frames[2]])
+    back = read(p, index=":")
+    assert len(back) == 2 and len(back[0]) == len(a)
+    assert type(back[0].info["scene"]) is str and back[0].info["scene"] == scene
+    # the pairs after the string are unaffected
+    assert back[0].info["seed"] == 1 and back[0].info["time"] == 12.5
+    assert back[1].info["scene"] == "free_growth"
+
+
+@pytest.mark.parametrize("t", [0.0, 3.0, -2.0, 1e16, 0.1, 1 / 3, 5e-324, np.float64(7.0),
+                               np.float32(0.1)])
+def test_info_floats_read_back_as_exact_floats(tmp_path, t):
+    frames, _ = _frames()
+    a = frames[0]
+    a.info["time"] = t
+    p = str(tmp_path / "t.xyz")
+    write_extxyz(p, a)
+    b = read(p)
+    assert isinstance(b.info["time"], float) and b.info["time"] == float(t)
+    assert isinstance(b.info["step"], (int, np.integer))
