@@ -78,11 +78,33 @@ def principal(sigma):
         ``vectors[..., k]`` is the unit eigenvector of ``values[..., k]``, its
         largest component made positive.
     """
-    w, v = np.linalg.eigh(symmetrise(sigma))
+    sig = symmetrise(np.asarray(sigma, dtype=float))
+    bad = ~np.all(np.isfinite(sig), axis=(-2, -1))
+    if np.any(bad):  # NaN principal values and directions, not a LinAlgError
+        sig = np.where(bad[..., None, None], 0.0, sig)
+    w, v = np.linalg.eigh(sig)
     w = w[..., ::-1]
     v = v[..., ::-1]
     v = np.swapaxes(_fix_sign(np.swapaxes(v, -1, -2)), -1, -2)
+    if np.any(bad):
+        w = np.where(bad[..., None], np.nan, w)
+        v = np.where(bad[..., None, None], np.nan, v)
     return w, v
+
+
+def n1_defined(values):
+    """Where the direction n1 of the largest principal stress is defined:
+    ``sigma1 - sigma2 > DEGENERATE_RTOL * max|sigma_i|`` (else any direction
+    in the plane of sigma1 and sigma2 is one, zero stress included)."""
+    scale = np.max(np.abs(values), axis=-1)
+    return (values[..., 0] - values[..., 1]) > DEGENERATE_RTOL * scale
+
+
+def alpha(values, vectors, director):
+    """``alpha = |n1 . n_c|`` per cell, NaN where n1 is not defined
+    (:func:`n1_defined`) or the stress is not finite."""
+    al = alignment(vectors[..., :, 0], director)
+    return np.where(n1_defined(values), al, np.nan)
 
 
 def alpha_sigma(values):
@@ -176,6 +198,19 @@ def mirror_substrate(x, director):
     xm = x * np.array([1.0, 1.0, -1.0])
     nm = director * np.array([1.0, 1.0, -1.0])
     return np.concatenate([x, xm]), np.concatenate([director, nm])
+
+
+#: a fitted ellipsoid whose shortest semi-axis is at most this fraction of its
+#: longest is degenerate (centres on a line or in a plane: 2 or 3 cells, or
+#: the symmetric first divisions), its axes' ratios round-off
+FLAT_RTOL = 1e-6
+
+
+def degenerate_ellipsoid(semi_axes):
+    """Whether fitted semi-axes (..., 3), descending, are degenerate
+    (:data:`FLAT_RTOL`; a single point included)."""
+    ax = np.asarray(semi_axes, dtype=float)
+    return ~(ax[..., 2] > FLAT_RTOL * ax[..., 0])
 
 
 def gyration_ellipsoid(x):

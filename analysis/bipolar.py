@@ -154,7 +154,7 @@ class BipolarOrder(CellAnalysis):
         if self._interface == "ellipsoid":
             pts = _centres_for_fit(x, self._substrate)
             c, ax, axes = _core.gyration_ellipsoid(pts)
-            if np.count_nonzero(ax > 1e-9 * max(ax[0], 1e-300)) < 3:
+            if _core.degenerate_ellipsoid(ax):
                 return None
             rho, normal = _core.ellipsoidal_radius(x, c, ax, axes)
             return ax[0] * (1.0 - rho), normal, centre

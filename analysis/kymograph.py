@@ -131,7 +131,7 @@ class Kymograph(CellAnalysis):
             w, v = _core.principal(sig)
             if q == "alpha_sigma":
                 return _core.alpha_sigma(w)
-            return _core.alignment(v[:, :, 0], self._field(data, "director", slots))
+            return _core.alpha(w, v, self._field(data, "director", slots))
         if q == "rotation_speed":
             return rotation_speed_from_omega(
                 np.asarray(self._field(data, "angular_velocity", slots), dtype=float),
@@ -148,7 +148,7 @@ class Kymograph(CellAnalysis):
             return
         r, ax = self._radial(x)
         self.results.semi_axes[i] = ax
-        if not ax[0] > 0:
+        if _core.degenerate_ellipsoid(ax):  # centres on a line or in a plane: no shells
             return
         k = np.floor(r / self._dr).astype(np.int64)
         inside = (k >= 0) & (k < self._nb)
@@ -177,11 +177,13 @@ class Kymograph(CellAnalysis):
         elif q == "volume_fraction":
             e = res.r_edges
             ax = res.semi_axes
-            shape = np.where(ax[:, 0] > 0, ax[:, 1] * ax[:, 2] / np.where(ax[:, 0] > 0, ax[:, 0], 1) ** 2, np.nan)
+            ok = ~_core.degenerate_ellipsoid(ax)
+            shape = np.where(ok, ax[:, 1] * ax[:, 2] / np.where(ok, ax[:, 0], 1.0) ** 2, np.nan)
             shell = 4.0 * np.pi / 3.0 * shape[:, None] * (e[1:] ** 3 - e[:-1] ** 3)[None, :]
             if self._substrate:
                 shell = 0.5 * shell
-            # frames whose ellipsoid is degenerate (one cell) have no shells: NaN
+            # frames whose ellipsoid is degenerate (centres on a line or in a
+            # plane) have no shells: NaN
             with np.errstate(divide="ignore", invalid="ignore"):
                 res.kymograph = np.where(shell > 0, res.sum / np.where(shell > 0, shell, 1.0),
                                          np.nan)

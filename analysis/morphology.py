@@ -71,7 +71,7 @@ class Morphology(CellAnalysis):
         c, ax, axes = _core.gyration_ellipsoid(_centres_for_fit(x, self._substrate))
         r = self.results
         r.centre[i], r.semi_axes[i], r.axes[i] = c, ax, axes
-        if ax[2] > 0:
+        if not _core.degenerate_ellipsoid(ax):  # else NaN: centres on a line or a plane
             r.aspect_ratio[i] = ax[0] / ax[2]
         if not self._substrate:
             return

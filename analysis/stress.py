@@ -18,9 +18,11 @@ class StressState(_Binned, CellAnalysis):
       :math:`\sqrt{3\tau:\tau/2} = 1.5\,\tau_{eq}` is given as ``von_mises``;
     - principal stresses :math:`\sigma_1 \ge \sigma_2 \ge \sigma_3`
       (under compression :math:`0 \ge \sigma_1`, sigma1 the least
-      compressive) and :math:`\hat n_1` the unit eigenvector of sigma1;
+      compressive) and :math:`\hat n_1` the unit eigenvector of sigma1, NaN
+      where :math:`\sigma_1 = \sigma_2` (zero stress included: any
+      direction of their plane is one; same tolerance as below);
     - alignment :math:`\alpha = |\hat n_1\cdot\hat n_c|` (1: cell along the
-      direction of least compression);
+      direction of least compression), NaN where n1 is;
     - anisotropy :math:`\alpha_\sigma = (\sigma_1-\sigma_2)/(\sigma_1-\sigma_3)`,
       NaN where :math:`\sigma_1 = \sigma_3` (isotropic stress, to a relative
       tolerance of 64 float64 epsilons).
@@ -113,8 +115,10 @@ class StressState(_Binned, CellAnalysis):
         te = _core.tau_eq(sig)
         vm = _core.von_mises(sig)
         w, v = _core.principal(sig)
-        n1 = v[:, :, 0]
-        al = _core.alignment(n1, nc)
+        # n1 is NaN where it is not defined (sigma1 = sigma2, zero stress
+        # included: any direction of that plane would do), and so is alpha
+        n1 = np.where(_core.n1_defined(w)[:, None], v[:, :, 0], np.nan)
+        al = _core.alpha(w, v, nc)
         asg = _core.alpha_sigma(w)
         r = self.results
         r.n_cells[i] = len(slots)
@@ -123,7 +127,8 @@ class StressState(_Binned, CellAnalysis):
             r.mean_tau_eq[i] = te.mean()
             r.mean_von_mises[i] = vm.mean()
             r.mean_principal[i] = w.mean(axis=0)
-            r.mean_alpha[i] = al.mean()
+            if np.any(np.isfinite(al)):
+                r.mean_alpha[i] = np.nanmean(al)
             if np.any(np.isfinite(asg)):
                 r.mean_alpha_sigma[i] = np.nanmean(asg)
         if self._per_cell_flag:

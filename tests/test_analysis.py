@@ -626,3 +626,49 @@ def test_fitted_bins_keep_one_empty_bin_around_cells_on_bin_edges():
 def test_bins_argument_errors_name_the_argument(kw, exc, msg):
     with pytest.raises(exc, match="^" + re.escape(msg) + "$"):
         CylindricalBins(**kw)
+
+
+def test_alpha_and_n1_are_nan_where_n1_is_not_defined():
+    """Zero stress and sigma1 = sigma2 have no n1 (any direction of the plane
+    is one): alpha is NaN there and left out of the mean."""
+    sig = np.array([np.zeros((3, 3)), np.diag([-1.0, -1.0, -3.0]), np.diag([-3.0, -1.0, -2.0])])
+    n = np.array([[0, 0, 1.0], [1.0, 0, 0], [0, 1.0, 0]])
+    r = StressState(universe_from_frames([frame(np.zeros((3, 3)), n, stress=sig)])).run().results
+    assert np.isnan(r.alpha[0, :2]).all() and np.isnan(r.n1[0, :2]).all()
+    assert r.alpha[0, 2] == 1.0  # sigma1 = -1 along y, the cell along y
+    assert r.mean_alpha[0] == 1.0
+    # turning the zero-stress cell changes nothing
+    n[0] = [1.0, 0, 0]
+    r2 = StressState(universe_from_frames([frame(np.zeros((3, 3)), n, stress=sig)])).run().results
+    assert r2.mean_alpha[0] == 1.0
+
+
+def test_principal_of_a_non_finite_stress_is_nan_and_kymographs_skip_it():
+    rng = np.random.default_rng(3)
+    m = 50
+    x = rng.normal(size=(m, 3)) * np.array([4.0, 3.0, 2.0])
+    sig = -np.eye(3) * rng.uniform(1, 2, (m, 1, 1)) + 0.1 * np.diag([1.0, 0.0, -1.0])
+    sig[7] = np.nan
+    w, v = _core.principal(sig)
+    assert np.isnan(w[7]).all() and np.isnan(v[7]).all() and np.isfinite(w[:7]).all()
+    u = universe_from_frames([frame(x, unit(rng.normal(size=(m, 3))), stress=sig)])
+    for q in ("pressure", "tau_eq", "alpha", "alpha_sigma"):
+        k = Kymograph(u, quantity=q, dr=2.0, r_max=12.0).run().results
+        assert k.count[0].sum() + k.n_outside[0] == m - 1, q  # the NaN cell is dropped
+
+
+def test_degenerate_frames_have_no_shape():
+    """Two cells (centres on a line) and four in a plane: the fitted
+    ellipsoid's short axes are round-off, so aspect ratio, shell volume
+    fractions and the ellipsoid interface are NaN, not 1e14."""
+    two = frame([[0, 0, 0], [4.02, 1e-15, 0]], [[1.0, 0, 0]] * 2)
+    four = frame([[0, 0, 0], [4.0, 0, 0], [0, 3.5, 0], [4.0, 3.5, 1e-8]], [[1.0, 0, 0]] * 4)
+    rng = np.random.default_rng(0)
+    ball = frame(rng.normal(size=(200, 3)) * 3.0, unit(rng.normal(size=(200, 3))))
+    u = universe_from_frames([two, four, ball])
+    ar = Morphology(u).run().results.aspect_ratio
+    assert np.isnan(ar[:2]).all() and 1.0 < ar[2] < 2.0
+    vf = Kymograph(u, quantity="volume_fraction", dr=1.0, r_max=12.0).run().results.kymograph
+    assert np.isnan(vf[:2]).all() and np.isfinite(vf[2]).any()
+    sb = BipolarOrder(u, interface="ellipsoid").run().results.S_b
+    assert np.isnan(sb[:2]).all() and np.isfinite(sb[2])
