@@ -221,6 +221,14 @@ class BoundaryLayer(CellAnalysis):
     shell up to k; its thickness is :math:`k\,\Delta L` (0 when the first
     shell does not reach the threshold).
 
+    That running average is the paper's definition; it lags the layer's
+    edge, as the ordered layer's cells keep the average up well into a
+    disordered interior (with the squared form a random interior scores
+    0.25: a 5 um layer on a 15 x 9 x 9 um colony reads as the whole 15 um
+    semi-axis). ``shell_profile`` is the mean S_b of each shell alone,
+    ``shell_thickness`` the depth at which it first falls to
+    ``threshold`` or below: the layer's edge itself.
+
     Parameters
     ----------
     universe_or_atomgroup : Universe or AtomGroup
@@ -250,6 +258,12 @@ class BoundaryLayer(CellAnalysis):
         Mean S_b between the interface and each inner surface (NaN where
         there is no cell or the surface would pass the centre).
     results.thickness : (T,) um
+    results.shell_profile : (T, K)
+        Mean S_b of the cells of each shell, between the surfaces k - 1 and
+        k (NaN where it holds no cell or passes the centre).
+    results.shell_thickness : (T,) um
+        ``k dL`` of the last shell before the first whose mean S_b is at or
+        below ``threshold`` (an empty shell ends the layer too).
     results.semi_axes : (T, 3) um
     """
 
@@ -278,6 +292,8 @@ class BoundaryLayer(CellAnalysis):
     def _prepare(self):
         self._alloc("profile", (self._K,))
         self._alloc("thickness")
+        self._alloc("shell_profile", (self._K,))
+        self._alloc("shell_thickness")
         self._alloc("semi_axes", (3,))
 
     def _single_frame(self):
@@ -288,7 +304,7 @@ class BoundaryLayer(CellAnalysis):
         nc = np.asarray(self._field(data, "director", slots), dtype=float)
         c, ax, axes = _core.gyration_ellipsoid(_centres_for_fit(x, self._substrate))
         self.results.semi_axes[i] = ax
-        if not ax[0] > 0:
+        if _core.degenerate_ellipsoid(ax):
             return
         rho, normal = _core.ellipsoidal_radius(x, c, ax, axes)
         rel = x - c
@@ -299,14 +315,21 @@ class BoundaryLayer(CellAnalysis):
         ok = np.isfinite(sb) & (np.linalg.norm(rt, axis=1)
                                 >= self._min_tangent * np.linalg.norm(rel, axis=1))
         prof = self.results.profile[i]
+        shell = self.results.shell_profile[i]
         for k in range(1, self._K + 1):
             if k * self._dL > ax[0]:
                 break
             sel = ok & (depth < k * self._dL)
             if np.any(sel):
                 prof[k - 1] = sb[sel].mean()
-        above = prof > self._threshold  # NaN compares False
-        self.results.thickness[i] = self._dL * (np.argmin(above) if not above.all() else self._K)
+            # cells outside the fitted ellipsoid (depth < 0) in the first shell
+            one = sel & (depth >= (k - 1) * self._dL) if k > 1 else sel
+            if np.any(one):
+                shell[k - 1] = sb[one].mean()
+        for name, pr in (("thickness", prof), ("shell_thickness", shell)):
+            above = pr > self._threshold  # NaN compares False
+            getattr(self.results, name)[i] = self._dL * (np.argmin(above) if not above.all()
+                                                         else self._K)
 
     def _conclude(self):
         self.results.time = np.asarray(self.times, dtype=float).copy()

@@ -294,6 +294,10 @@ def test_boundary_layer_thickness():
     # the fitted semi-axis carries a sampling error of ~0.3 %: one dL step
     assert r.thickness[0] == pytest.approx(1.8, abs=0.2 + 1e-9)
     np.testing.assert_allclose(r.semi_axes[0], [a, a, c], rtol=1e-2)
+    # shell by shell the edge itself: 1.0 um, the shells beyond it at -1/2
+    assert r.shell_thickness[0] == pytest.approx(1.0, abs=0.2 + 1e-9)
+    np.testing.assert_allclose(r.shell_profile[0, :4], 1.0, atol=1e-2)
+    np.testing.assert_allclose(r.shell_profile[0, 7:20], -0.5, atol=1e-2)
 
 
 # ----------------------------------------------------------------------------
