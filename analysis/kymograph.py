@@ -35,7 +35,12 @@ class Kymograph(CellAnalysis):
 
     Quantities: 'count' (cells per shell); shell means of the per-cell
     'pressure', 'tau_eq', 'von_mises' (Pa), 'alpha', 'alpha_sigma',
-    'rotation_speed' (s^-1); 'S' (largest eigenvalue of the shell's mean Q);
+    'rotation_speed' (s^-1); 'S', the local nematic order: the largest
+    eigenvalue of the shell's mean Q, each cell's Q taken in its own frame
+    (the normal of the self-similar ellipsoid through it, the unit
+    projection of x - c on its tangent plane, their cross product: the
+    frame of the bipolar order), so that a layer aligned along the
+    meridians has S = 1 (in the lab frame its shell would average to 0.5);
     'volume_fraction' (cell volume over the shell volume
     :math:`\frac{4\pi}{3}\frac{abc}{a^3}(r_2^3 - r_1^3)`, halved with a
     substrate).
@@ -96,9 +101,10 @@ class Kymograph(CellAnalysis):
         self._r_max = float(r_max)
 
     def _radial(self, x):
+        """(r, semi-axes, normals of the self-similar ellipsoids, centre)."""
         c, ax, axes = _core.gyration_ellipsoid(_centres_for_fit(x, self._substrate))
-        rho, _ = _core.ellipsoidal_radius(x, c, ax, axes)
-        return ax[0] * rho, ax
+        rho, normal = _core.ellipsoidal_radius(x, c, ax, axes)
+        return ax[0] * rho, ax, normal, c
 
     def _prepare(self):
         nb = self._nb
@@ -146,7 +152,7 @@ class Kymograph(CellAnalysis):
         i = self._frame_index
         if len(slots) < 2:
             return
-        r, ax = self._radial(x)
+        r, ax, normal, centre = self._radial(x)
         self.results.semi_axes[i] = ax
         if _core.degenerate_ellipsoid(ax):  # centres on a line or in a plane: no shells
             return
@@ -154,9 +160,15 @@ class Kymograph(CellAnalysis):
         inside = (k >= 0) & (k < self._nb)
         self.results.n_outside[i] = np.count_nonzero(~inside)
         if self._quantity == "S":
-            q = _core.q_tensor(np.asarray(self._field(data, "director", slots), dtype=float))
-            self.results.sum_Q[i] = binned_sum(k[inside], self._nb, q[inside])
-            self.results.count[i] = binned_sum(k[inside], self._nb)
+            d = np.asarray(self._field(data, "director", slots), dtype=float)
+            # each cell's frame: normal, in-surface radial, their cross product
+            e_r = _core._unit_tangent(x - centre, normal)
+            frame = np.stack([normal, e_r, np.cross(normal, e_r)], axis=2)  # columns
+            local = np.einsum("nij,ni->nj", frame, d)
+            q = _core.q_tensor(local)
+            fine = inside & np.all(np.isfinite(q), axis=(1, 2))  # at the centre or a pole
+            self.results.sum_Q[i] = binned_sum(k[fine], self._nb, q[fine])
+            self.results.count[i] = binned_sum(k[fine], self._nb)
             return
         v = self._values(data, slots, x)
         ok = inside & np.isfinite(v)

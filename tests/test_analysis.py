@@ -676,3 +676,28 @@ def test_degenerate_frames_have_no_shape():
     assert np.isnan(vf[:2]).all() and np.isfinite(vf[2]).any()
     sb = BipolarOrder(u, interface="ellipsoid").run().results.S_b
     assert np.isnan(sb[:2]).all() and np.isfinite(sb[2])
+
+
+def test_kymograph_S_is_the_local_order():
+    """Cells along the meridians of a spheroid: every shell is perfectly
+    ordered in the cells' own frames (S = 1), though its lab-frame mean Q
+    averages to about 0.5; random directors give a small S."""
+    rng = np.random.default_rng(4)
+    a, c = 10.0, 6.0
+    m = 20000
+    s = unit(rng.normal(size=(m, 3))) * rng.uniform(0.3, 1, (m, 1)) ** (1 / 3)
+    x = s * np.array([a, a, c])
+    rho = np.linalg.norm(s, axis=1)
+    t, p = np.arccos(s[:, 2] / rho), np.arctan2(s[:, 1], s[:, 0])
+    mer = unit(np.stack([a * np.cos(t) * np.cos(p), a * np.cos(t) * np.sin(p),
+                         -c * np.sin(t)], 1))
+    k = Kymograph(universe_from_frames([frame(x, mer)]), quantity="S", dr=2.0,
+                  r_max=10.0).run().results.kymograph[0]
+    assert np.isnan(k[:3]).all()  # no cells inside 0.67 of the semi-axes
+    # 1 to the fitted ellipsoid's sampling error (its axes within ~1 %)
+    np.testing.assert_allclose(k[3:], 1.0, atol=0.02)
+    lab = _core.nematic_from_q(_core.q_tensor(mer).mean(axis=0))[0]
+    assert lab < 0.6
+    kr = Kymograph(universe_from_frames([frame(x, unit(rng.normal(size=(m, 3))))]),
+                   quantity="S", dr=2.0, r_max=10.0).run().results.kymograph[0]
+    assert np.all(kr[3:] < 0.1)
