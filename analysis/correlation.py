@@ -27,7 +27,19 @@ def _series(name, v):
     return a
 
 
-def lagged_correlation(x, y, max_lag, dt=None):
+_DETRENDS = (None, "linear", "difference")
+
+
+def _detrend(a, how):
+    if how == "linear":
+        t = np.arange(len(a), dtype=float)
+        return a - np.polyval(np.polyfit(t, a, 1), t)
+    if how == "difference":
+        return np.diff(a)
+    return a
+
+
+def lagged_correlation(x, y, max_lag, dt=None, detrend=None):
     r"""Normalised cross-correlation of ``x`` and ``y`` at lags -max_lag..max_lag.
 
     At lag k >= 0 the Pearson correlation of :math:`x_t` with
@@ -36,6 +48,14 @@ def lagged_correlation(x, y, max_lag, dt=None):
     (y repeats what x did k samples earlier). Each lag is normalised by the
     standard deviations of its own overlap, so a perfectly shifted copy
     gives exactly 1.
+
+    A series with a trend (a growing colony's pressure, N) correlates with
+    any shift of itself: an exponential's overlaps are proportional at
+    every lag, all correlations 1 and the best lag arbitrary. ``detrend``
+    removes the trend of each whole series first: ``"linear"`` its
+    least-squares line, ``"difference"`` takes first differences (one
+    sample fewer); an exponential trend is linear in ``np.log`` of the
+    series.
 
     Parameters
     ----------
@@ -46,6 +66,8 @@ def lagged_correlation(x, y, max_lag, dt=None):
         least 3 samples).
     dt : float, optional
         Sample spacing (s); lags are then returned in s.
+    detrend : {None, "linear", "difference"}
+        Trend removed from each whole series before the lags (above).
 
     Returns
     -------
@@ -66,6 +88,10 @@ def lagged_correlation(x, y, max_lag, dt=None):
     y = _series("y", y)
     if len(x) != len(y):
         raise ValueError(f"x and y must have the same length, got {len(x)} and {len(y)}")
+    if detrend not in _DETRENDS:
+        raise ValueError(f"detrend={detrend!r} must be one of {list(_DETRENDS)}")
+    x = _detrend(x, detrend)
+    y = _detrend(y, detrend)
     if not isinstance(max_lag, (int, np.integer)) or not 0 <= max_lag <= len(x) - 3:
         raise ValueError(f"max_lag={max_lag!r} must be an integer in [0, {len(x) - 3}] "
                          f"for series of length {len(x)}")

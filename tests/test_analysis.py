@@ -701,3 +701,24 @@ def test_kymograph_S_is_the_local_order():
     kr = Kymograph(universe_from_frames([frame(x, unit(rng.normal(size=(m, 3))))]),
                    quantity="S", dr=2.0, r_max=10.0).run().results.kymograph[0]
     assert np.all(kr[3:] < 0.1)
+
+
+def test_lagged_correlation_of_trends_needs_detrending():
+    """Identical exponentials correlate at every lag; detrended, at lag 0.
+    A lagged copy of a trend plus fluctuations is found once detrended."""
+    t = np.arange(60.0)
+    raw = lagged_correlation(np.exp(t / 15), np.exp(t / 15), 8)
+    np.testing.assert_allclose(raw.correlation, 1.0, atol=1e-9)  # the best lag is arbitrary
+    x = np.exp(t / 15) * (1 + 0.05 * np.sin(t / 3))  # growth with a fluctuation
+    assert lagged_correlation(x, x, 8).correlation.min() > 0.99
+    for how in ("linear", "difference"):
+        res = lagged_correlation(np.log(x), np.log(x), 8, detrend=how)
+        assert res.best_lag == 0 and res.best_correlation == pytest.approx(1.0)
+        assert np.nanmax(np.delete(res.correlation, 8)) < 0.95
+    rng = np.random.default_rng(5)
+    base = 0.05 * t + np.cumsum(rng.normal(size=70))[:60] * 0.3
+    y = np.concatenate([np.full(3, base[0]), base[:-3]])  # y follows x by 3 samples
+    for how in ("linear", "difference"):
+        assert lagged_correlation(base, y, 8, detrend=how).best_lag == 3
+    with pytest.raises(ValueError, match=r"detrend='log' must be one of \[None, 'linear', "):
+        lagged_correlation(x, x, 3, detrend="log")
