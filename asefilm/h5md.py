@@ -100,10 +100,14 @@ def pressure_and_tau_eq(stress):
     p : (...) ndarray, Pa
         ``-tr(sigma)/3`` (compression gives p > 0).
     tau_eq : (...) ndarray, Pa
-        ``sqrt(2 tau:tau / 3)`` with ``tau = sigma + p I`` (the paper's formula
-        as printed).
+        ``sqrt(2 tau:tau / 3)`` with ``tau = sym(sigma) + p I`` (the paper's
+        formula as printed; the symmetric part, as
+        :class:`asefilm.analysis.StressState` takes it: with a substrate the
+        per-cell stress keeps a small antisymmetric part, the friction's
+        torque).
     """
     s = np.asarray(stress, dtype=np.float64)
+    s = 0.5 * (s + np.swapaxes(s, -1, -2))
     p = -np.trace(s, axis1=-2, axis2=-1) / 3.0
     tau = s + p[..., None, None] * np.eye(3)
     return p, np.sqrt(2.0 * np.einsum("...ij,...ij->...", tau, tau) / 3.0)

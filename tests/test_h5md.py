@@ -251,6 +251,14 @@ def test_pressure_and_tau_eq_analytic():
     s[0, 1] = s[1, 0] = 3.0  # pure shear: tau:tau = 2 s^2
     p, t = pressure_and_tau_eq(s)
     assert p == 0.0 and t == pytest.approx(np.sqrt(4 * 9.0 / 3))
+    # an antisymmetric part (a torque) is no shear: tau_eq of the symmetric
+    # part, as StressState takes it
+    w = np.zeros((3, 3))
+    w[0, 2], w[2, 0] = 5.0, -5.0
+    p2, t2 = pressure_and_tau_eq(s + w)
+    assert p2 == 0.0 and t2 == t
+    from asefilm.analysis import _core
+    assert t2 == pytest.approx(_core.tau_eq(_core.symmetrise(s + w)), rel=1e-15)
 
 
 def test_read_frame_restarts_the_run(traj):
