@@ -23,6 +23,8 @@ them distinct types; the truth is ``species``.
 """
 from __future__ import annotations
 
+import numbers
+
 import numpy as np
 from ase import Atoms
 
@@ -65,6 +67,21 @@ def _as_array(name, value, shape, n=None):
     return a
 
 
+def _as_ids(name, value, n):
+    """``value`` as an (n,) int64 array; integral floats pass, 0.7 or a bool is an error."""
+    a = np.asarray(value)
+    if a.shape != (n,):
+        raise ValueError(f"{name} must have shape ({n},), got {a.shape}")
+    if a.size and a.dtype.kind not in "iuf":
+        raise TypeError(f"{name} must be integers, got dtype {a.dtype}")
+    if a.dtype.kind == "f":
+        bad = ~np.isfinite(a) | (a != np.round(a))
+        if np.any(bad):
+            i = int(np.argmax(bad))
+            raise ValueError(f"{name} must be integers; entry {i} is {float(a[i])!r}")
+    return a.astype(np.int64)
+
+
 def make_cells(positions, directors, lengths, params: Parameters | None = None, *,
                growth_rates=None, seed=0, cell_ids=None, parent_ids=None,
                birth_times=None, time=0.0) -> Atoms:
@@ -81,16 +98,20 @@ def make_cells(positions, directors, lengths, params: Parameters | None = None, 
     params : Parameters, optional
         Model parameters (radius, growth rates); the paper's defaults if omitted.
     growth_rates : (N,) array_like, 1/s, optional
-        Volume growth rates; drawn from ``N(gamma0, gamma_spread gamma0)``
-        (clipped positive) with ``numpy.random.default_rng(seed)`` if omitted.
+        Volume growth rates (finite, >= 0; a scalar applies to every cell);
+        drawn from ``N(gamma0, gamma_spread gamma0)`` (clipped positive) with
+        ``numpy.random.default_rng(seed)`` if omitted.
     seed : int
-        Seed for the growth rates drawn here.
+        Non-negative integer (Python or numpy int, not a bool; None is not
+        allowed, so that every call is reproducible): seed for the growth
+        rates drawn here.
     cell_ids, parent_ids : (N,) array_like of int, optional
-        Default ``0..N-1`` and ``-1``.
+        Default ``0..N-1`` and ``-1``.  Cell ids are unique and >= 0; a
+        parent id is >= -1 (-1: a founder) and differs from the cell's own id.
     birth_times : (N,) array_like, s, optional
         Default ``time``.
     time : float, s
-        Current time, stored as ``atoms.info['time']``.
+        Current time (finite), stored as ``atoms.info['time']``.
 
     Returns
     -------
@@ -107,6 +128,14 @@ def make_cells(positions, directors, lengths, params: Parameters | None = None, 
     params = Parameters() if params is None else params
     if not isinstance(params, Parameters):
         raise TypeError(f"params must be asefilm.Parameters, got {type(params).__name__}")
+    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)):
+        raise TypeError(f"seed must be an int, got {seed!r}")
+    if seed < 0:
+        raise ValueError(f"seed must be a non-negative int, got {seed!r}")
+    if isinstance(time, (bool, np.bool_)) or not isinstance(time, numbers.Real):
+        raise TypeError(f"time must be a real number (s), got {time!r}")
+    if not np.isfinite(time):
+        raise ValueError(f"time must be finite (s), got {float(time)!r}")
     pos = np.asarray(positions, dtype=np.float64)
     if pos.ndim != 2 or pos.shape[1] != 3:
         raise ValueError(f"positions must have shape (N, 3), got {pos.shape}")
@@ -128,15 +157,25 @@ def make_cells(positions, directors, lengths, params: Parameters | None = None, 
         rng = np.random.default_rng(seed)
         rates = draw_growth_rates(rng, n, params)
     else:
-        rates = np.broadcast_to(np.asarray(growth_rates, dtype=np.float64), (n,)).copy()
+        rates = np.broadcast_to(np.asarray(growth_rates, dtype=np.float64), (n,)).copy() \
+            if np.ndim(growth_rates) == 0 else np.asarray(growth_rates, dtype=np.float64)
+        if rates.shape != (n,):
+            raise ValueError(f"growth_rates must be a scalar or have shape ({n},), "
+                             f"got {rates.shape}")
         if not np.all(np.isfinite(rates)) or np.any(rates < 0):
             raise ValueError(f"growth_rates must be finite and >= 0 1/s, got {rates.tolist()}")
-    ids = np.arange(n, dtype=np.int64) if cell_ids is None else np.asarray(cell_ids, np.int64)
-    if ids.shape != (n,) or len(np.unique(ids)) != n or np.any(ids < 0):
+    ids = np.arange(n, dtype=np.int64) if cell_ids is None else _as_ids("cell_ids", cell_ids, n)
+    if len(np.unique(ids)) != n or np.any(ids < 0):
         raise ValueError(f"cell_ids must be {n} unique non-negative integers, got {ids}")
-    pids = np.full(n, -1, np.int64) if parent_ids is None else np.asarray(parent_ids, np.int64)
-    if pids.shape != (n,):
-        raise ValueError(f"parent_ids must have shape ({n},), got {pids.shape}")
+    pids = np.full(n, -1, np.int64) if parent_ids is None else \
+        _as_ids("parent_ids", parent_ids, n)
+    if np.any(pids < -1):
+        i = int(np.argmax(pids < -1))
+        raise ValueError(f"parent_ids must be >= -1 (-1: a founder); entry {i} is {int(pids[i])}")
+    if np.any(pids == ids):
+        i = int(np.argmax(pids == ids))
+        raise ValueError(f"parent_ids must differ from the cell's own id; cell {i} "
+                         f"(cell_id {int(ids[i])}) has parent_id {int(pids[i])}")
     births = np.full(n, float(time)) if birth_times is None else \
         _as_array("birth_times", birth_times, (None,), n)
 

@@ -181,6 +181,10 @@ def fit_isotropic(tests):
 
     Returns ``dict(E=..., nu=..., lam=..., mu=...)`` (Pa, 1, Pa, Pa).
     """
+    tests = list(tests)
+    if not tests:
+        raise ValueError("fit_isotropic needs at least one test (a dict with 'stress' and "
+                         "'strain'), got none")
     rows = []
     rhs = []
     for t in tests:
@@ -222,6 +226,9 @@ def measure_modulus_per_kr(params: GelParameters | None = None, *, size=18.0,
         (relative standard deviation of c over seeds), ``per_seed`` list.
     """
     params = GelParameters() if params is None else params
+    seeds = tuple(seeds)
+    if not seeds:
+        raise ValueError(f"seeds must hold at least one seed, got {seeds!r}")
     per = []
     for s in seeds:
         net = prepare_gel(params, (size, size, size), seed=int(s), vacate_radius=0.0,
@@ -269,13 +276,15 @@ def cavity_test(params: GelParameters | None = None, *, a=2.5, b=12.5, seed=0,
     params : GelParameters, optional
         ``E_gel`` sets ``k_r`` (stored calibration).
     a, b : float, um
-        Cavity (vacated) radius and outer radius, ``4 spacing <= a < b/3``.
+        Cavity (vacated) radius and outer radius, ``2 spacing <= a <= b/4``
+        (the shells reach ``4 a``).
     seed : int
     load : float
         Radial force per lining particle in units of ``k_r spacing`` (small:
         linear regime).
     nbins : int
-        Shells between ``1.5 a`` and ``4 a``.
+        Shells between ``1.5 a`` and ``4 a``, ``nbins >= 1``; each must hold
+        particles.
     E, nu : float, optional
         Moduli for the comparison; default ``params.E_gel`` and the stored
         Poisson's ratio.
@@ -295,9 +304,13 @@ def cavity_test(params: GelParameters | None = None, *, a=2.5, b=12.5, seed=0,
     params = GelParameters() if params is None else params
     a = float(a)
     b = float(b)
-    if not (a >= 2.0 * params.spacing and b > 3.0 * a):
+    # the shells reach 4 a: a smaller ball would leave the outer ones empty
+    if not (math.isfinite(b) and a >= 2.0 * params.spacing and b >= 4.0 * a):
         raise ValueError(f"cavity_test needs a >= 2 spacing = {2 * params.spacing:.6g} um and "
-                         f"b > 3 a; got a = {a!r}, b = {b!r}")
+                         f"b >= 4 a (the shells reach 4 a); got a = {a!r}, b = {b!r}")
+    if isinstance(nbins, (bool, np.bool_)) or not isinstance(nbins, (int, np.integer)) \
+            or nbins < 1:
+        raise ValueError(f"nbins must be an int >= 1, got {nbins!r}")
     L = 2.0 * b + 2.0 * params.spacing
     net = prepare_gel(params, (L, L, L), seed=seed, vacate_radius=a, anchor_width=0.0)
     r0 = np.linalg.norm(net.positions, axis=1)
@@ -306,6 +319,12 @@ def cavity_test(params: GelParameters | None = None, *, a=2.5, b=12.5, seed=0,
     x0 = net.positions
     r0 = np.linalg.norm(x0, axis=1)
     rhat = x0 / r0[:, None]
+    edges = np.linspace(1.5 * a, 4.0 * a, nbins + 1)
+    shells = [(r0 >= edges[k]) & (r0 < edges[k + 1]) for k in range(nbins)]
+    empty = [k for k in range(nbins) if not shells[k].any()]
+    if empty:
+        raise ValueError(f"nbins = {nbins} leaves shells {empty} between 1.5 a and 4 a "
+                         f"without particles; use fewer")
     lining = r0 < a + (0.5 * params.spacing if lining is None else float(lining))
     R = rhat[lining].T  # (3, M)
     k_r = float(net.k_bond.mean())
@@ -323,18 +342,12 @@ def cavity_test(params: GelParameters | None = None, *, a=2.5, b=12.5, seed=0,
     ur = np.sum((u - u.mean(axis=0)) * rhat, axis=1)
     E = params.E_gel if E is None else float(E)
     nu = MODULUS_CALIBRATION["poisson_ratio"] if nu is None else float(nu)
-    edges = np.linspace(1.5 * a, 4.0 * a, nbins + 1)
-    rb = np.empty(nbins)
-    ub = np.empty(nbins)
-    for k in range(nbins):
-        m = (r0 >= edges[k]) & (r0 < edges[k + 1])
-        rb[k] = r0[m].mean()
-        ub[k] = ur[m].mean()
+    rb = np.array([r0[m].mean() for m in shells])
+    ub = np.array([ur[m].mean() for m in shells])
     # the theory averaged over each shell's particles (u varies over a shell)
-    ul = np.array([lame_cavity_displacement(r0[(r0 >= edges[k]) & (r0 < edges[k + 1])],
-                                            D, E, nu, a, b).mean() for k in range(nbins)])
-    ui = np.array([lame_cavity_displacement(r0[(r0 >= edges[k]) & (r0 < edges[k + 1])],
-                                            D, E, nu, a, math.inf).mean() for k in range(nbins)])
+    ul = np.array([lame_cavity_displacement(r0[m], D, E, nu, a, b).mean() for m in shells])
+    ui = np.array([lame_cavity_displacement(r0[m], D, E, nu, a, math.inf).mean()
+                   for m in shells])
     return {"r": rb, "u": ub, "u_lame": ul, "u_infinite": ui, "rel_error": ub / ul - 1.0,
             "D": D, "n_particles": net.n_particles, "info": info, "E": E, "nu": nu,
             "a": a, "b": b}

@@ -25,13 +25,23 @@ def _positive_int(text):
     return v
 
 
+def _non_negative_int(text):
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}")
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}")
+    return v
+
+
 def _positive_float(text):
     try:
         v = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected a finite positive number, got {text!r}")
     if not (np.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected a finite positive number, got {text!r}")
     return v
 
 
@@ -53,12 +63,13 @@ def _run_parser(sub):
                         "configuration as extended XYZ")
     p.add_argument("--interval", type=_positive_int, default=DEFAULT_INTERVAL,
                    help="steps between trajectory frames")
-    p.add_argument("--seed", type=int, default=0, help="seed of every random number")
+    p.add_argument("--seed", type=_non_negative_int, default=0,
+                   help="seed of every random number (an integer >= 0)")
     p.add_argument("--timestep", type=_positive_float, default=DEFAULT_TIMESTEP,
                    help="largest step (s of growth time); the adaptive step follows the "
                         "stiffest contact below it")
     p.add_argument("--growth-speedup", type=float, default=DEFAULT_SPEEDUP,
-                   help="c >= 1: growth is c times faster relative to mechanical relaxation "
+                   help="c >= 1 (finite): growth is c times faster relative to mechanical relaxation "
                         "than in the paper (all drags x c); 1 is the paper's model")
     p.add_argument("--no-noise", action="store_true", help="switch the random force off")
     p.add_argument("--compression", choices=["none", "gzip", "lzf"], default="gzip",
@@ -103,8 +114,8 @@ def run(args) -> int:
     from . import OverdampedDynamics, scenes
 
     if not (np.isfinite(args.growth_speedup) and args.growth_speedup >= 1):
-        print(f"asefilm run: error: --growth-speedup must be >= 1, got {args.growth_speedup}",
-              file=sys.stderr)
+        print(f"asefilm run: error: --growth-speedup must be finite and >= 1, "
+              f"got {args.growth_speedup}", file=sys.stderr)
         return 2
     out = args.output
     ext = os.path.splitext(out)[1].lower()

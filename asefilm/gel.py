@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -523,11 +524,38 @@ class GelNetwork:
         return atoms
 
 
-def _extent(extent, params):
+def _number(name, value):
+    """``value`` as a float; a bool, a string or anything but a real number
+    (``numbers.Real``, numpy scalars included) is a TypeError naming ``name``."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise TypeError(f"{name} must be a real number, got {value!r} "
+                        f"of type {type(value).__name__}")
+    return float(value)
+
+
+def _numbers(name, value):
+    """``value`` as a float array; bools, strings and other non-numbers are a
+    TypeError naming ``name``."""
     try:
-        e = np.asarray(extent, dtype=float)
+        a = np.asarray(value)
     except (TypeError, ValueError):
-        raise ValueError(f"extent must be three lengths (Lx, Ly, Lz) in um, got {extent!r}")
+        a = None
+    if a is None or a.dtype.kind not in "iuf":
+        raise TypeError(f"{name} must be real numbers, got {value!r}")
+    return a.astype(float)
+
+
+def _seed(seed):
+    """``seed`` as a non-negative int (a bool, a float or a negative int is an error)."""
+    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)):
+        raise TypeError(f"seed must be an int, got {seed!r}")
+    if seed < 0:
+        raise ValueError(f"seed must be a non-negative int, got {seed!r}")
+    return seed
+
+
+def _extent(extent, params):
+    e = _numbers("extent", extent)
     if e.shape != (3,) or not np.all(np.isfinite(e)):
         raise ValueError(f"extent must be three finite lengths (Lx, Ly, Lz) in um, got {extent!r}")
     lo = 4.0 * params.spacing
@@ -543,6 +571,9 @@ def prepare_gel(params: GelParameters | None = None, extent=(20.0, 20.0, 20.0), 
                 glass_overlap=None) -> GelNetwork:
     """An amorphous, stress-free gel network filling a box (see module docstring).
 
+    Every numeric argument must be a real number (Python or numpy; a bool or
+    a string such as ``"2.5"`` is a TypeError).
+
     Parameters
     ----------
     params : GelParameters, optional
@@ -554,7 +585,8 @@ def prepare_gel(params: GelParameters | None = None, extent=(20.0, 20.0, 20.0), 
         puts the bottom layer in contact with it). Each side at least
         ``4 spacing``.
     seed : int
-        Seed of the generator; the same seed gives the same network, bit for bit.
+        Seed of the generator, a non-negative int (not a bool); the same seed
+        gives the same network, bit for bit.
     vacate_center : (3,) array_like, um
         Centre of the vacated region (the founder), inside the box.
     vacate_radius : float, um, optional
@@ -601,37 +633,37 @@ def prepare_gel(params: GelParameters | None = None, extent=(20.0, 20.0, 20.0), 
     params = GelParameters() if params is None else params
     if not isinstance(params, GelParameters):
         raise TypeError(f"params must be GelParameters, got {type(params).__name__}")
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
-        raise TypeError(f"seed must be an int, got {seed!r}")
+    _seed(seed)
     e = _extent(extent, params)
     if shape not in ("sphere", "hemisphere"):
         raise ValueError(f"shape must be 'sphere' or 'hemisphere', got {shape!r}")
-    rv = params.vacate_radius if vacate_radius is None else float(vacate_radius)
+    rv = params.vacate_radius if vacate_radius is None else _number("vacate_radius",
+                                                                    vacate_radius)
     if not (math.isfinite(rv) and 0.0 <= rv < 0.5 * e.min()):
-        raise ValueError(f"vacate_radius = {vacate_radius!r} um must be in [0, {0.5 * e.min():.6g}) "
+        raise ValueError(f"vacate_radius = {rv!r} um must be in [0, {0.5 * e.min():.6g}) "
                          f"um (half the smallest side of the box {tuple(float(v) for v in e)})")
-    c = np.asarray(vacate_center, float)
+    c = _numbers("vacate_center", vacate_center)
     lo = np.array([-e[0] / 2, -e[1] / 2, 0.0 if substrate else -e[2] / 2])
     hi = lo + e
     if c.shape != (3,) or not np.all(np.isfinite(c)) or np.any(c < lo) or np.any(c > hi):
         raise ValueError(f"vacate_center = {vacate_center!r} um must be a point inside the box "
                          f"{lo.tolist()} .. {hi.tolist()}")
     if glass_overlap is not None:
-        go = float(glass_overlap)
+        go = _number("glass_overlap", glass_overlap)
         if not substrate:
             raise ValueError("glass_overlap places the bottom layer on the glass: it needs "
                              "substrate=True")
         if not (math.isfinite(go) and 0.0 <= go < params.R_gel):
             raise ValueError(f"glass_overlap = {glass_overlap!r} um must be in [0, R_gel = "
                              f"{params.R_gel:g}) um")
-    aw = params.anchor_width if anchor_width is None else float(anchor_width)
+    aw = params.anchor_width if anchor_width is None else _number("anchor_width", anchor_width)
     if not (math.isfinite(aw) and 0.0 <= aw < 0.5 * min(e[0], e[1])):
-        raise ValueError(f"anchor_width = {anchor_width!r} um must be in "
+        raise ValueError(f"anchor_width = {aw!r} um must be in "
                          f"[0, {0.5 * min(e[0], e[1]):.6g}) um (half the smaller lateral side)")
     if k_r is None:
         k_r = params.k_r
     else:
-        k_r = float(k_r)
+        k_r = _number("k_r (bond stiffness, pN/um)", k_r)
         if not (math.isfinite(k_r) and k_r > 0):
             raise ValueError(f"k_r (bond stiffness, pN/um) must be finite and > 0, got {k_r!r}")
     # the periodic box in which the packing is made
@@ -740,10 +772,18 @@ def biaxial_compression(network: GelNetwork, strain=0.2, *, positions=None,
 # the frozen far field
 
 
+def _poisson(nu):
+    """``nu`` as a float in ``(-1, 0.5)``, the range of an isotropic elastic solid."""
+    n = _number("nu (Poisson's ratio)", nu)
+    if not (-1 < n < 0.5):
+        raise ValueError(f"nu (Poisson's ratio) must be in (-1, 0.5) (an isotropic elastic "
+                         f"solid), got {nu!r}")
+    return n
+
+
 def _lame_c(nu):
     """``c = (1 + nu)/(2 (1 - 2 nu)) = 3K/(4G)`` of the thick-shell solution."""
-    if not (-1 < nu < 0.5):
-        raise ValueError(f"nu (Poisson's ratio) must be in (-1, 0.5), got {nu!r}")
+    nu = _poisson(nu)
     return (1 + nu) / (2 * (1 - 2 * nu))
 
 
@@ -909,8 +949,8 @@ def confinement_error(a, b, nu=POISSON_RATIO, boundary="fixed", glass=False, rho
         On the glass, the glass-to-gel stiffness ratio of
         :func:`glass_error_constant` (None: a bottom free of the glass).
     """
-    a = float(a)
-    b = float(b)
+    a = _number("a", a)
+    b = _number("b", b)
     if not (0 <= a < b and math.isfinite(b)):
         raise ValueError(f"need 0 <= a < b (um), got a = {a!r}, b = {b!r}")
     c = _lame_c(nu)
@@ -935,20 +975,24 @@ def frozen_radius(a, tolerance, nu=POISSON_RATIO, boundary="fixed", glass=False,
     ``a + margin``); on the glass :func:`glass_error_constant`: 2.2 a for
     5 % in a 10 kPa gel, 2.8 a at 100 kPa, 3.2 a for a free bottom, and the
     fixed surface's ``tol`` divided by :func:`glass_fixed_factor` (4.5 a
-    for 5 % at 10 kPa).
+    for 5 % at 10 kPa).  ``a`` (um) is finite and >= 0 and ``nu`` in
+    ``(-1, 0.5)`` whatever the boundary.
     """
-    tol = float(tolerance)
+    a = _number("a (biofilm radius, um)", a)
+    if not (math.isfinite(a) and a >= 0):
+        raise ValueError(f"a (biofilm radius) must be finite and >= 0 um, got {a!r}")
+    tol = _number("tolerance", tolerance)
     if not (math.isfinite(tol) and tol > 0):
         raise ValueError(f"tolerance must be a positive fraction, got {tolerance!r}")
+    c = _lame_c(nu)
     if boundary == "elastic":
         C = glass_error_constant(rho) if glass else ELASTIC_BOUNDARY_ERROR
-        return float(a) * (C / tol) ** (1.0 / 3.0)
+        return a * (C / tol) ** (1.0 / 3.0)
     if boundary != "fixed":
         raise ValueError(f"boundary must be 'fixed' or 'elastic', got {boundary!r}")
-    c = _lame_c(nu)
     if glass:
         tol = tol / glass_fixed_factor(rho)
-    return float(a) * (tol / (1 + c + tol)) ** (-1.0 / 3.0)
+    return a * (tol / (1 + c + tol)) ** (-1.0 / 3.0)
 
 
 @dataclass(frozen=True)
@@ -1072,6 +1116,9 @@ class ActiveRegion:
     the gel has peeled off the glass near ``b`` (:attr:`delaminated`) the
     free bottom's, the largest, are taken instead.
 
+    Every numeric argument must be a real number (Python or numpy; a bool or
+    a string such as ``"0.05"`` is a TypeError).
+
     Parameters
     ----------
     atoms : ase.Atoms
@@ -1087,7 +1134,9 @@ class ActiveRegion:
     ratio : float
         Growth factor of ``b`` between updates (> 1).
     nu : float
-        Poisson's ratio (default :data:`POISSON_RATIO`).
+        Poisson's ratio (default :data:`POISSON_RATIO`), in ``(-1, 0.5)``
+        whatever the boundary (the elastic one's springs take the shear
+        modulus ``E/(2 (1 + nu))``).
     boundary : {"fixed", "elastic"}
         The surface at ``b``: held fixed (default) or elastic (above).
     """
@@ -1111,15 +1160,21 @@ class ActiveRegion:
         net = getattr(atoms.calc, "gel", None)
         if net is None:
             raise ValueError("ActiveRegion needs a gel scene: atoms.calc.gel is None")
-        tol = float(tolerance)
+        tol = _number("tolerance", tolerance)
         if not (0 < tol < 1):
             raise ValueError(f"tolerance must be a fraction in (0, 1), got {tolerance!r}")
-        ratio = float(ratio)
+        ratio = _number("ratio", ratio)
         if not (math.isfinite(ratio) and ratio > 1):
-            raise ValueError(f"ratio must be > 1, got {ratio!r}")
-        margin = 4.0 * net.params.spacing if margin is None else float(margin)
+            raise ValueError(f"ratio must be finite and > 1, got {ratio!r}")
+        margin = 4.0 * net.params.spacing if margin is None else _number("margin", margin)
         if not (math.isfinite(margin) and margin >= 0):
-            raise ValueError(f"margin must be >= 0 um, got {margin!r}")
+            raise ValueError(f"margin must be finite and >= 0 um, got {margin!r}")
+        nu = _poisson(nu)
+        if centre is not None:
+            centre = _numbers("centre", centre)
+            if centre.shape != (3,) or not np.all(np.isfinite(centre)):
+                raise ValueError(f"centre must be three finite coordinates (x, y, z) in um, "
+                                 f"got {centre.tolist()}")
         if boundary not in ("fixed", "elastic"):
             raise ValueError(f"boundary must be 'fixed' or 'elastic', got {boundary!r}")
         self.boundary = boundary
@@ -1173,7 +1228,7 @@ class ActiveRegion:
         self.tolerance = tol
         self.margin = margin
         self.ratio = ratio
-        self.nu = float(nu)
+        self.nu = nu
         self.n_gel = G
         self.base = net.anchored.copy()
         d = np.sqrt(((net.positions - self.centre) ** 2).sum(axis=1))
@@ -1245,9 +1300,10 @@ class ActiveRegion:
         self._check_delamination(atoms)
         b = self.required_radius(atoms)  # >= 1 um, so the first call always passes
         if radius is not None:
-            if not (math.isfinite(float(radius)) and radius > 0):
+            r = _number("radius", radius)
+            if not (math.isfinite(r) and r > 0):
                 raise ValueError(f"radius must be a positive number of um, got {radius!r}")
-            b = max(b, float(radius))
+            b = max(b, r)
         if b <= self.radius:
             return False
         if math.isinf(b) and not self.released_all:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 from dataclasses import dataclass, field, fields
 
 __all__ = ["Parameters", "DOUBLING_TIME_S", "ParameterError", "RangeChecked"]
@@ -32,8 +33,10 @@ class RangeChecked:
     """Validation and serialisation shared by the parameter dataclasses.
 
     Each field carries ``metadata`` from :func:`_meta` (unit, description,
-    allowed range); :meth:`_check_fields` converts every value to float and
-    raises :class:`ParameterError` naming the class, field, value and range.
+    allowed range); :meth:`_check_fields` requires every value to be a real
+    number (``numbers.Real``: Python and numpy ints and floats, never a bool,
+    a string or an array), converts it to float and raises
+    :class:`ParameterError` naming the class, field, value and range.
     """
 
     #: word used in messages about unknown names
@@ -43,7 +46,8 @@ class RangeChecked:
         cls = type(self).__name__
         for f in fields(self):
             v = getattr(self, f.name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)):
+            # numbers.Real covers numpy scalars; np.bool_ is not one, bool is
+            if isinstance(v, bool) or not isinstance(v, numbers.Real):
                 raise ParameterError(
                     f"{cls}.{f.name} must be a real number, got {v!r} "
                     f"of type {type(v).__name__}")
@@ -76,11 +80,15 @@ class RangeChecked:
 
     @classmethod
     def from_dict(cls, d: dict):
-        """Inverse of :meth:`to_dict`; unknown keys are an error."""
+        """Inverse of :meth:`to_dict`; unknown keys are an error.
+
+        The values go through the constructor's checks unchanged: each must be
+        a real number (not a bool or a string such as ``"500"``).
+        """
         if not isinstance(d, dict):
             raise TypeError(f"{cls.__name__}.from_dict expects a dict, got {type(d).__name__}")
         cls._unknown(cls, d)
-        return cls(**{k: float(v) for k, v in d.items()})
+        return cls(**d)
 
     def replace(self, **changes):
         """A validated copy with some fields changed (typos are errors)."""

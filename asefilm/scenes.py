@@ -45,22 +45,26 @@ on the glass, where the measured error is larger).
 from __future__ import annotations
 
 import math
+import numbers
 
 import numpy as np
 
 from .agents import make_cells
 from .calculator import BiofilmCalculator
-from .kernels.geometry import segment_distance2
 from .parameters import Parameters
 
 __all__ = ["free_growth", "on_substrate", "embedded", "sandwiched", "LateralCompression",
-           "DEFAULT_GEL_EXTENT", "KNOCKOUTS"]
+           "DEFAULT_GEL_EXTENT", "KNOCKOUTS", "SOFT_CYLINDER_RADIUS"]
 
 #: side (um) of the default gel box
 DEFAULT_GEL_EXTENT = 36.0
 #: adhesion knock-outs: which adhesion energies are set to zero
 KNOCKOUTS = {None: (), "substrate": ("Sigma0",), "gel": ("gamma_cg",),
              "both": ("Sigma0", "gamma_cg")}
+#: radius (um) of the soft cylinder of :func:`sandwiched` given as a factor only (paper)
+SOFT_CYLINDER_RADIUS = 20.0
+#: gel spheres closer than ``R + R_gel`` plus this (um) to the founder's axis are removed
+FOUNDER_CLEARANCE = 0.01
 
 
 def _params(params):
@@ -71,14 +75,67 @@ def _params(params):
 
 
 def _seed(seed):
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
-        raise TypeError(f"seed must be an int, got {seed!r}")
+    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)):
+        raise TypeError(f"seed must be a non-negative int, got {seed!r}")
+    if seed < 0:
+        raise ValueError(f"seed must be a non-negative int, got {seed!r}")
     return int(seed)
 
 
+def _is_real(value):
+    # numbers.Real covers Python and numpy ints and floats; never a bool or a string
+    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
+
+
+def _real(name, value, allowed, ok=None):
+    """``float(value)`` for a real number ``value`` with ``ok(value)``; else an
+    error naming ``name``, the value and ``allowed``."""
+    if not _is_real(value):
+        raise TypeError(f"{name} must be {allowed}, got {value!r}")
+    v = float(value)
+    if ok is not None and not ok(v):
+        raise ValueError(f"{name} must be {allowed}, got {value!r}")
+    return v
+
+
+def _skin(skin, params):
+    return _real("skin", skin, f"a real number in (0, 2R] = (0, {2 * params.R}] um",
+                 lambda v: 0 < v <= 2 * params.R)
+
+
+def _tolerance(far_field):
+    if far_field is None:
+        return None
+    return _real("far_field", far_field, "None or a confinement-error bound in (0, 1)",
+                 lambda t: 0 < t < 1)
+
+
+def _soft_cylinder(soft_cylinder):
+    """``(factor, radius)`` of ``soft_cylinder`` (a factor, or a pair), or None."""
+    if soft_cylinder is None:
+        return None
+    allowed = (f"None, a softening factor >= 1 (radius {SOFT_CYLINDER_RADIUS:g} um) or a pair "
+               f"(factor >= 1, radius > 0 um)")
+    if isinstance(soft_cylinder, np.ndarray):
+        v = soft_cylinder.tolist()
+    elif isinstance(soft_cylinder, (tuple, list)):
+        v = list(soft_cylinder)
+    else:
+        v = [soft_cylinder, SOFT_CYLINDER_RADIUS]
+    if not isinstance(v, list) or len(v) != 2:
+        raise ValueError(f"soft_cylinder must be {allowed}, got {soft_cylinder!r}")
+    if not all(_is_real(x) for x in v):
+        raise TypeError(f"soft_cylinder must be {allowed}, got {soft_cylinder!r}")
+    factor, radius = float(v[0]), float(v[1])
+    if not (math.isfinite(factor) and factor >= 1 and math.isfinite(radius) and radius > 0):
+        raise ValueError(f"soft_cylinder must be {allowed}, got {soft_cylinder!r}")
+    return factor, radius
+
+
 def _knockout(params, knockout, allowed):
-    if knockout not in KNOCKOUTS or not set(KNOCKOUTS[knockout]) <= set(allowed):
-        ok = [k for k in KNOCKOUTS if set(KNOCKOUTS[k]) <= set(allowed)]
+    ok = [k for k in KNOCKOUTS if set(KNOCKOUTS[k]) <= set(allowed)]
+    # a list or another unhashable value is no knock-out either
+    if not (knockout is None or isinstance(knockout, str)) or knockout not in ok:
         raise ValueError(f"knockout must be one of {ok}, got {knockout!r}")
     return params.replace(**{name: 0.0 for name in KNOCKOUTS[knockout]})
 
@@ -118,6 +175,7 @@ def free_growth(params: Parameters | None = None, *, seed=0, skin=0.4,
     """
     params = _params(params)
     seed = _seed(seed)
+    skin = _skin(skin, params)
     atoms = _founder(params, seed, (0.0, 0.0, 0.0), director)
     return _finish(atoms, BiofilmCalculator(params, skin=skin, terms=("cell_cell",)),
                    "free_growth", seed)
@@ -137,6 +195,7 @@ def on_substrate(params: Parameters | None = None, *, seed=0, gel_extent=None, s
     seed = _seed(seed)
     if gel_extent is not None:
         raise ValueError(f"on_substrate has no gel; gel_extent must be None, got {gel_extent!r}")
+    skin = _skin(skin, params)
     params = _knockout(params, knockout, ("Sigma0",))
     atoms = _founder(params, seed, (0.0, 0.0, params.R), (1.0, 0.0, 0.0))
     calc = BiofilmCalculator(params, skin=skin, terms=("cell_cell", "cell_substrate"))
@@ -146,29 +205,49 @@ def on_substrate(params: Parameters | None = None, *, seed=0, gel_extent=None, s
 def _extent3(gel_extent, name="gel_extent"):
     if gel_extent is None:
         gel_extent = DEFAULT_GEL_EXTENT
-    e = np.atleast_1d(np.asarray(gel_extent, float))
-    if e.shape == (1,):
-        e = np.repeat(e, 3)
+    allowed = "a positive side in um or three sides (Lx, Ly, Lz)"
+    if isinstance(gel_extent, np.ndarray):
+        v = gel_extent.tolist()
+    elif isinstance(gel_extent, (tuple, list)):
+        v = list(gel_extent)
+    else:
+        v = gel_extent
+    v = v if isinstance(v, list) else [v]
+    # a string, a bool or a nested sequence is no length
+    if not all(_is_real(x) for x in v):
+        raise TypeError(f"{name} must be {allowed}, got {gel_extent!r}")
+    e = np.asarray(v * 3 if len(v) == 1 else v, float)
     if e.shape != (3,) or not np.all(np.isfinite(e)) or np.any(e <= 0):
-        raise ValueError(f"{name} must be a positive side in um or three sides (Lx, Ly, Lz), "
-                         f"got {gel_extent!r}")
+        raise ValueError(f"{name} must be {allowed}, got {gel_extent!r}")
     return tuple(float(v) for v in e)
+
+
+def _founder_distance(x, center, director, half_length):
+    """Distance (um) of the points ``x`` (N, 3) from the founder's axis segment."""
+    u = np.asarray(director, float)
+    q = np.asarray(x, float) - np.asarray(center, float)
+    s = np.clip(q @ u, -half_length, half_length)
+    return np.linalg.norm(q - s[:, None] * u, axis=1)
 
 
 def _gel_scene(params, gel_params, seed, gel_extent, substrate, soft_cylinder, skin,
                knockout, E_gel):
     from .gel import Cylinder, GelParameters, glass_equilibrium_overlap, prepare_gel
+    # every argument is checked before the gel is prepared (seconds of work)
     params = _params(params)
     seed = _seed(seed)
+    skin = _skin(skin, params)
     gp = GelParameters() if gel_params is None else gel_params
     if not isinstance(gp, GelParameters):
         raise TypeError(f"gel_params must be asefilm.gel.GelParameters, got {type(gp).__name__}")
     if E_gel is not None:
-        gp = gp.replace(E_gel=float(E_gel))
+        gp = gp.replace(E_gel=_real("E_gel", E_gel, "None or a real number (Pa)"))
     params = _knockout(params, knockout, ("Sigma0", "gamma_cg") if substrate else ("gamma_cg",))
     ext = _extent3(gel_extent)
+    soft = _soft_cylinder(soft_cylinder)
     founder_z = params.R if substrate else 0.0
     center = (0.0, 0.0, founder_z)
+    director = (1.0, 0.0, 0.0)
     half_tip = 0.5 * params.L0 + params.R
     vac = max(gp.vacate_radius, half_tip + gp.R_gel)
     minside = min(ext[0], ext[1]) if substrate else min(ext)
@@ -180,6 +259,14 @@ def _gel_scene(params, gel_params, seed, gel_extent, substrate, soft_cylinder, s
                          f"{vac:.3g} um) must lie inside the anchored boundary layer of width "
                          f"{gp.anchor_width} um; allowed: smallest lateral side > "
                          f"{2 * (vac + gp.anchor_width):.3g} um")
+    if soft is not None:
+        rmax = 0.5 * min(ext[0], ext[1]) - gp.anchor_width
+        if soft[1] >= rmax:
+            raise ValueError(f"soft_cylinder radius {soft[1]:g} um does not fit gel_extent "
+                             f"{ext} um: it would soften the anchored boundary layer (width "
+                             f"{gp.anchor_width:g} um); allowed: radius < min(Lx, Ly)/2 - "
+                             f"anchor_width = {rmax:.3g} um, or lateral sides > 2 (radius + "
+                             f"anchor_width) = {2 * (soft[1] + gp.anchor_width):.3g} um")
     # G-II: the gel adhered to the glass, its bottom layer at the adhesive
     # equilibrium (paper: "to mimic the experimental condition where the gel
     # is adhered to the substrate")
@@ -187,17 +274,25 @@ def _gel_scene(params, gel_params, seed, gel_extent, substrate, soft_cylinder, s
                       shape="hemisphere" if substrate else "sphere", substrate=substrate,
                       glass_overlap=glass_equilibrium_overlap(params, gp.R_gel)
                       if substrate else None)
-    if soft_cylinder is not None:
-        factor = float(soft_cylinder[0] if np.ndim(soft_cylinder) else soft_cylinder)
-        radius = float(soft_cylinder[1]) if np.ndim(soft_cylinder) else 20.0
-        net = net.soften(factor, Cylinder(center=(0.0, 0.0), radius=radius))
-    cells = _founder(params, seed, center, (1.0, 0.0, 0.0))
-    # no anchored (or any) gel sphere may overlap the founder
-    x = net.positions
-    d = np.sqrt([segment_distance2(0.0, 0.0, founder_z, 1.0, 0.0, 0.0, 0.5 * params.L0,
-                                   *xi, 0.0, 0.0, 0.0, 0.0) for xi in x]) if len(x) else []
-    if len(x) and np.any((np.asarray(d) < params.R + gp.R_gel) & net.anchored):
+    # no gel sphere may overlap the founder.  The vacated (half) ball is
+    # centred on (0, 0, 0), but in G-II the founder's centre is R above it, so
+    # its surface reaches farther than vac: spheres by its ends overlapped it
+    # (by up to 0.18 um, pushing it with about 15 pN at t = 0) before the
+    # spheres within R + R_gel (+ FOUNDER_CLEARANCE) of its axis were removed
+    # as well; an anchored one is an error, a sphere left without bonds goes
+    # too (it would float free)
+    near = _founder_distance(net.positions, center, director, 0.5 * params.L0) \
+        < params.R + gp.R_gel + FOUNDER_CLEARANCE
+    if np.any(near & net.anchored):
         raise ValueError("the founder cell overlaps anchored gel; enlarge gel_extent")
+    if near.any():
+        net = net.subnetwork(~near)
+        deg = np.bincount(net.bonds.ravel(), minlength=net.n_particles)
+        if np.any(deg == 0):
+            net = net.subnetwork(deg > 0)
+    if soft is not None:
+        net = net.soften(soft[0], Cylinder(center=(0.0, 0.0), radius=soft[1]))
+    cells = _founder(params, seed, center, director)
     atoms = net.to_atoms() + cells
     atoms.info["next_cell_id"] = cells.info["next_cell_id"]
     atoms.info["time"] = 0.0
@@ -209,8 +304,8 @@ def _gel_scene(params, gel_params, seed, gel_extent, substrate, soft_cylinder, s
     atoms.info["E_gel"] = gp.E_gel
     if knockout is not None:
         atoms.info["knockout"] = knockout
-    if soft_cylinder is not None:
-        atoms.info["soft_cylinder"] = [factor, radius]
+    if soft is not None:
+        atoms.info["soft_cylinder"] = list(soft)
     return atoms, calc
 
 
@@ -254,9 +349,10 @@ def embedded(params: Parameters | None = None, *, seed=0, gel_extent=None, gel_p
         (``atoms.calc.gel`` is the network).
     """
     _check_boundary(far_field_boundary)
+    tolerance = _tolerance(far_field)
     atoms, calc = _gel_scene(params, gel_params, seed, gel_extent, False, None, skin,
                              knockout, E_gel)
-    return _far_field(_finish(atoms, calc, "embedded", seed), far_field, far_field_boundary)
+    return _far_field(_finish(atoms, calc, "embedded", seed), tolerance, far_field_boundary)
 
 
 def sandwiched(params: Parameters | None = None, *, seed=0, gel_extent=None, gel_params=None,
@@ -266,7 +362,8 @@ def sandwiched(params: Parameters | None = None, *, seed=0, gel_extent=None, gel
 
     Terms: all six (cell-cell, cell-gel, gel network, cell-substrate,
     gel-substrate).  The gel fills ``0 <= z <= Lz`` above the substrate
-    with a hemisphere around the founder vacated, and is adhered to it: its
+    with a hemisphere around the founder's footprint vacated (and every
+    sphere that would overlap the founder removed), and is adhered to it: its
     bottom layer lies on the glass at the adhesive equilibrium overlap
     (:func:`asefilm.gel.glass_equilibrium_overlap`; ``glass_overlap`` of
     :func:`asefilm.gel.prepare_gel`), force-free at the start.
@@ -279,8 +376,12 @@ def sandwiched(params: Parameters | None = None, *, seed=0, gel_extent=None, gel
         Adhesion knock-outs of paper Fig. 6B-D (``Sigma0`` and/or ``gamma_cg``
         set to zero).
     soft_cylinder : float or (factor, radius), optional
-        Make a vertical cylinder through the founder (radius 20 um by
-        default) ``factor`` times softer (paper: 10-25 in a 20 kPa gel).
+        Make a vertical cylinder through the founder (radius
+        :data:`SOFT_CYLINDER_RADIUS` = 20 um, the paper's, by default)
+        ``factor >= 1`` times softer (paper: 10-25 in a 20 kPa gel).  The
+        radius must be below ``min(Lx, Ly)/2 - anchor_width`` (the anchored
+        boundary layer stays stiff): the paper's 20 um needs lateral sides
+        above 44 um, more than the default ``gel_extent``.
     far_field_boundary : {None, "elastic", "fixed"}
         As for :func:`embedded`, on the half ball around the founder's
         footprint on the glass: ``"elastic"`` (the default without
@@ -304,25 +405,22 @@ def sandwiched(params: Parameters | None = None, *, seed=0, gel_extent=None, gel
         raise ValueError("far_field_boundary='elastic' takes a uniform gel beyond b, which "
                          "soft_cylinder breaks; use far_field_boundary='fixed' (or None, which "
                          "chooses it) with soft_cylinder")
+    tolerance = _tolerance(far_field)
     atoms, calc = _gel_scene(params, gel_params, seed, gel_extent, True, soft_cylinder, skin,
                              knockout, E_gel)
-    return _far_field(_finish(atoms, calc, "sandwiched", seed), far_field, far_field_boundary)
+    return _far_field(_finish(atoms, calc, "sandwiched", seed), tolerance, far_field_boundary)
 
 
 def _check_boundary(boundary):
-    if boundary not in ("elastic", "fixed"):
+    if not isinstance(boundary, str) or boundary not in ("elastic", "fixed"):
         raise ValueError(f"far_field_boundary must be 'elastic' or 'fixed', got {boundary!r}")
 
 
-def _far_field(atoms, tolerance, boundary):
-    if tolerance is None:
+def _far_field(atoms, t, boundary):
+    # t: far_field checked by _tolerance
+    if t is None:
         return atoms
     from .gel import ActiveRegion
-    t = float(tolerance) if isinstance(tolerance, (int, float)) and not isinstance(
-        tolerance, bool) else float("nan")
-    if not (0 < t < 1):
-        raise ValueError(f"far_field must be None or a confinement-error bound in (0, 1), "
-                         f"got {tolerance!r}")
     region = ActiveRegion(atoms, t, boundary=boundary)
     region.update(atoms)
     atoms.calc.active_region = region
@@ -348,16 +446,12 @@ class LateralCompression:
             raise ValueError("LateralCompression moves the box's anchored faces, which a frozen "
                              "far field would not pass on to the biofilm: build the scene with "
                              "far_field=None")
-        s = float(strain)
-        if not (math.isfinite(s) and 0.0 <= s < 1.0):
-            raise ValueError(f"strain must be in [0, 1), got {strain!r}")
-        if not (math.isfinite(float(time)) and time >= 0):
-            raise ValueError(f"time must be >= 0 s, got {time!r}")
-        if not (math.isfinite(float(ramp)) and ramp >= 0):
-            raise ValueError(f"ramp must be >= 0 s, got {ramp!r}")
+        s = _real("strain", strain, "in [0, 1)", lambda v: 0.0 <= v < 1.0)
+        time = _real("time", time, "finite and >= 0 s", lambda v: math.isfinite(v) and v >= 0)
+        ramp = _real("ramp", ramp, "finite and >= 0 s", lambda v: math.isfinite(v) and v >= 0)
         self.strain = s
-        self.time = float(time)
-        self.ramp = float(ramp)
+        self.time = time
+        self.ramp = ramp
         G = calc.gel.n_particles
         self.index = np.flatnonzero(calc.gel.anchored)
         self.x0 = atoms.positions[:G][self.index].copy()

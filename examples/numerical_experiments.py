@@ -1,6 +1,8 @@
 """The paper's numerical experiments on G-II biofilms, small: adhesion knock-outs,
 a soft gel cylinder, and lateral biaxial compression of the gel.
 
+The soft cylinder is the paper's (radius 20 um), in a box at least 46 um wide.
+
     python examples/numerical_experiments.py --cells 30
 
 Each run writes runs/<name>.h5.
@@ -8,6 +10,7 @@ Each run writes runs/<name>.h5.
 from _common import grow, parser
 
 from asefilm import scenes
+from asefilm.gel import GelParameters
 
 
 def main():
@@ -21,8 +24,12 @@ def main():
         grow(scenes.sandwiched(seed=args.seed, gel_extent=ext, E_gel=1e4, knockout=ko,
                                far_field=args.far_field or None),
              f"knockout-{ko}", args)
-    grow(scenes.sandwiched(seed=args.seed, gel_extent=ext, E_gel=2e4, soft_cylinder=(10.0, 8.0),
-                           far_field=args.far_field or None),
+    # the paper's soft cylinder (radius 20 um) must stay inside the anchored
+    # boundary layer: a box wider than 2 (20 um + anchor_width)
+    side = max(args.gel_extent,
+               2 * (scenes.SOFT_CYLINDER_RADIUS + GelParameters().anchor_width) + 2.0)
+    grow(scenes.sandwiched(seed=args.seed, gel_extent=(side, side, args.height), E_gel=2e4,
+                           soft_cylinder=10.0, far_field=args.far_field or None),
          "soft-cylinder", args)
     atoms = scenes.sandwiched(seed=args.seed, gel_extent=ext, E_gel=1e4)  # all gel moves
     squeeze = scenes.LateralCompression(atoms, strain=0.2, time=args.compress_at * 3600, ramp=60.0)

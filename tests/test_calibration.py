@@ -4,8 +4,8 @@ import math
 import numpy as np
 import pytest
 
-from asefilm.calibration import (cavity_test, lame_cavity_displacement, measure_modulus,
-                                 uniaxial_test)
+from asefilm.calibration import (cavity_test, fit_isotropic, lame_cavity_displacement,
+                                 measure_modulus, measure_modulus_per_kr, uniaxial_test)
 from asefilm.gel import MODULUS_CALIBRATION, GelNetwork, GelParameters, prepare_gel
 from asefilm.kernels.gel import bond_lengths
 
@@ -94,3 +94,49 @@ def test_pressurised_cavity_matches_lame():
     r = cavity_test(p, a=2.5, b=12.5, seed=0)
     assert r["info"]["success"]
     assert np.all(np.abs(r["rel_error"]) < 0.10), r["rel_error"]
+
+
+def _forbid(monkeypatch, *names):
+    import asefilm.calibration as cal
+    for name in names:
+        def boom(*a, _n=name, **k):
+            raise AssertionError(f"{_n} was called before the arguments were checked")
+        monkeypatch.setattr(cal, name, boom)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    # the shells reach 4 a: b in (3 a, 4 a) gave NaN rows
+    (dict(a=2.3, b=7.0), r"^cavity_test needs a >= 2 spacing = 2.3 um and b >= 4 a \(the shells "
+                         r"reach 4 a\); got a = 2.3, b = 7.0$"),
+    (dict(a=2.3, b=float("nan")), r"got a = 2.3, b = nan$"),
+    (dict(a=2.0, b=12.5), r"got a = 2.0, b = 12.5$"),
+    (dict(a=2.5, b=12.5, nbins=0), r"^nbins must be an int >= 1, got 0$"),
+    (dict(a=2.5, b=12.5, nbins=2.5), r"^nbins must be an int >= 1, got 2.5$"),
+    (dict(a=2.5, b=12.5, nbins=True), r"^nbins must be an int >= 1, got True$"),
+])
+def test_cavity_test_refuses_bad_radii_and_bins_before_preparing(monkeypatch, kwargs, match):
+    _forbid(monkeypatch, "prepare_gel", "minimize_network")
+    with pytest.raises(ValueError, match=match):
+        cavity_test(**kwargs)
+
+
+def test_cavity_test_refuses_empty_shells_before_minimising(monkeypatch):
+    _forbid(monkeypatch, "minimize_network")
+    with pytest.raises(ValueError, match=r"^nbins = 400 leaves shells \[.*\] between 1.5 a and "
+                                         r"4 a without particles; use fewer$"):
+        cavity_test(a=2.3, b=9.2, nbins=400)
+
+
+def test_cavity_test_at_the_smallest_ball_has_every_shell():
+    r = cavity_test(GelParameters(E_gel=1e3), a=2.3, b=9.2, seed=0, nbins=6)
+    for key in ("r", "u", "u_lame", "u_infinite", "rel_error"):
+        assert r[key].shape == (6,) and np.all(np.isfinite(r[key])), key
+    assert np.all(np.diff(r["r"]) > 0) and r["r"][-1] < 9.2
+
+
+def test_modulus_fits_need_a_seed_and_a_test(monkeypatch):
+    _forbid(monkeypatch, "prepare_gel")
+    with pytest.raises(ValueError, match=r"^seeds must hold at least one seed, got \(\)$"):
+        measure_modulus_per_kr(seeds=())
+    with pytest.raises(ValueError, match=r"^fit_isotropic needs at least one test"):
+        fit_isotropic([])

@@ -51,3 +51,28 @@ def test_help_documents_every_option():
     for opt in ("--cells", "--output", "--interval", "--seed", "--timestep", "--growth-speedup",
                 "--no-noise", "--compression", "--max-time", "--quiet", "--overwrite"):
         assert opt in r.stdout
+
+
+@pytest.mark.parametrize("option, value, message", [
+    ("--seed", "-1", "argument --seed: expected a non-negative integer, got '-1'"),
+    ("--seed", "1.5", "argument --seed: expected a non-negative integer, got '1.5'"),
+    ("--timestep", "inf", "argument --timestep: expected a finite positive number, got 'inf'"),
+    ("--max-time", "nan", "argument --max-time: expected a finite positive number, got 'nan'"),
+])
+def test_run_rejects_bad_numbers_with_a_usage_error(tmp_path, capsys, option, value, message):
+    out = tmp_path / "bad.h5"
+    with pytest.raises(SystemExit) as exc:
+        main(["run", option, value, "--output", str(out), "--quiet"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert err.startswith("usage: asefilm run") and f"asefilm run: error: {message}\n" in err
+    assert "Traceback" not in err and not out.exists()
+
+
+@pytest.mark.parametrize("value", ["inf", "nan", "0.5"])
+def test_run_growth_speedup_must_be_finite_and_at_least_1(tmp_path, capsys, value):
+    out = tmp_path / "bad.h5"
+    assert main(["run", "--growth-speedup", value, "--output", str(out), "--quiet"]) == 2
+    assert capsys.readouterr().err == (f"asefilm run: error: --growth-speedup must be finite "
+                                       f"and >= 1, got {float(value)}\n")
+    assert not out.exists()

@@ -64,3 +64,36 @@ def test_nan_after_valid_start_is_caught():
     atoms.positions = p
     with pytest.raises(ValueError, match=r"^positions must be finite; agent 0 is at \[0.0, inf, 0.0\]$"):
         atoms.get_forces()
+
+
+@pytest.mark.parametrize("kw, exc, msg", [
+    ({"seed": -1}, ValueError, r"seed must be a non-negative int, got -1"),
+    ({"seed": 1.5}, TypeError, r"seed must be an int, got 1.5"),
+    ({"seed": True}, TypeError, r"seed must be an int, got True"),
+    ({"seed": None}, TypeError, r"seed must be an int, got None"),
+    ({"time": float("nan")}, ValueError, r"time must be finite \(s\), got nan"),
+    ({"time": float("inf")}, ValueError, r"time must be finite \(s\), got inf"),
+    ({"time": "1"}, TypeError, r"time must be a real number \(s\), got '1'"),
+    ({"cell_ids": [0.7]}, ValueError, r"cell_ids must be integers; entry 0 is 0.7"),
+    ({"parent_ids": [-7]}, ValueError, r"parent_ids must be >= -1 \(-1: a founder\); "
+                                       r"entry 0 is -7"),
+    ({"parent_ids": [0]}, ValueError, r"parent_ids must differ from the cell's own id; "
+                                      r"cell 0 \(cell_id 0\) has parent_id 0"),
+    ({"parent_ids": [np.nan]}, ValueError, r"parent_ids must be integers; entry 0 is nan"),
+    ({"growth_rates": [1e-4, 2e-4]}, ValueError,
+     r"growth_rates must be a scalar or have shape \(1,\), got \(2,\)"),
+])
+def test_make_cells_rejects_bad_seed_time_ids_and_rates(kw, exc, msg):
+    with pytest.raises(exc, match="^" + msg + "$"):
+        make_cells([[0, 0, 0]], [[1, 0, 0]], 1.0, **kw)
+
+
+def test_make_cells_accepts_numpy_seeds_and_integral_ids():
+    a = make_cells([[0, 0, 0], [0, 2, 0]], [[1, 0, 0]] * 2, 1.0, seed=np.int64(3),
+                   cell_ids=np.array([4.0, 5.0]), parent_ids=[-1, 4], time=np.float32(2.5))
+    b = make_cells([[0, 0, 0], [0, 2, 0]], [[1, 0, 0]] * 2, 1.0, seed=3)
+    np.testing.assert_array_equal(a.arrays["growth_rate"], b.arrays["growth_rate"])
+    assert a.arrays["cell_id"].tolist() == [4, 5] and a.arrays["parent_id"].tolist() == [-1, 4]
+    assert a.info["time"] == 2.5 and a.arrays["birth_time"].tolist() == [2.5, 2.5]
+    assert make_cells([[0, 0, 0]], [[1, 0, 0]], 1.0, growth_rates=1e-4).arrays[
+        "growth_rate"].tolist() == [1e-4]

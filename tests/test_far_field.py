@@ -155,9 +155,11 @@ def test_dynamics_call_the_region_and_forces_stay_exact():
     assert np.array_equal(atoms.positions[:G][anch], atoms.calc.gel.positions[anch])
 
 
-@pytest.mark.parametrize("bad", [0.0, 1.0, -0.1, float("nan"), "0.1", True])
-def test_far_field_bad_input(bad):
-    with pytest.raises(ValueError, match="far_field"):
+@pytest.mark.parametrize("bad, exc", [(0.0, ValueError), (1.0, ValueError),
+                                      (-0.1, ValueError), (float("nan"), ValueError),
+                                      ("0.1", TypeError), (True, TypeError)])
+def test_far_field_bad_input(bad, exc):
+    with pytest.raises(exc, match="far_field"):
         scenes.embedded(seed=0, gel_extent=10.0, far_field=bad)
 
 
@@ -599,7 +601,9 @@ def test_glass_region_outgrowing_half_the_height_releases_everything_once():
     b0 = reg.radius
     assert b0 < 8.0 and not reg.released_all and len(atoms.calc.gel_boundary.index)
     dyn = ImplicitDynamics(atoms, 30.0, seed=0, ftol=1.0, maxiter=200, growth_speedup=1e3)
-    dyn.run(3)  # the springs' spheres move
+    # the springs' spheres move once the founder has grown into the gel (its
+    # cavity is cleared of every sphere at t = 0: about 15 steps)
+    dyn.run(20)
     moved = atoms.positions[atoms.calc.gel_boundary.index] - atoms.calc.gel_boundary.rest
     assert np.abs(moved).max() > 0
     true_radius = reg.biofilm_radius

@@ -8,8 +8,8 @@ import pytest
 
 from asefilm import ParameterError
 from asefilm.agents import ARRAY_SPECS, GEL
-from asefilm.gel import (Cylinder, GelParameters, biaxial_compression, bond_stiffness_for,
-                         prepare_gel)
+from asefilm.gel import (ActiveRegion, Cylinder, GelParameters, biaxial_compression,
+                         bond_stiffness_for, frozen_radius, prepare_gel)
 from asefilm.kernels.gel import (angle_forces, angle_values, bond_forces, group_angles,
                                  group_bounds, pack_angles, pack_bounds, pack_values,
                                  packed_angle_forces, term_bounds)
@@ -648,6 +648,47 @@ ERRORS = [
      "seed must be an int, got 1.5"),
     (lambda: prepare_gel(GelParameters(), (10.0, 10.0, 10.0), seed=0, k_r=-1.0), ValueError,
      "k_r (bond stiffness, pN/um) must be finite and > 0, got -1.0"),
+    # the value used, not the argument None, when the default is out of range
+    (lambda: prepare_gel(GelParameters(), (4.6, 10.0, 10.0), seed=0), ValueError,
+     "vacate_radius = 2.5 um must be in [0, 2.3) um (half the smallest side of the box "
+     "(4.6, 10.0, 10.0))"),
+    (lambda: prepare_gel(GelParameters(anchor_width=4.0), (6.0, 6.0, 10.0), seed=0,
+                         vacate_radius=2.0), ValueError,
+     "anchor_width = 4.0 um must be in [0, 3) um (half the smaller lateral side)"),
+    # bools and strings are not numbers
+    (lambda: prepare_gel(GelParameters(), (10.0, 10.0, 10.0), seed=0, k_r=True), TypeError,
+     "k_r (bond stiffness, pN/um) must be a real number, got True of type bool"),
+    (lambda: prepare_gel(GelParameters(), (10.0, 10.0, 10.0), seed=0, vacate_radius=True),
+     TypeError, "vacate_radius must be a real number, got True of type bool"),
+    (lambda: prepare_gel(GelParameters(), (10.0, 10.0, 10.0), seed=0, anchor_width=True),
+     TypeError, "anchor_width must be a real number, got True of type bool"),
+    (lambda: prepare_gel(GelParameters(), (10.0, 10.0, 10.0), seed=0, vacate_radius="2.0"),
+     TypeError, "vacate_radius must be a real number, got '2.0' of type str"),
+    (lambda: prepare_gel(GelParameters(), (10.0, 10.0, 8.0), seed=0, substrate=True,
+                         glass_overlap="0.05"), TypeError,
+     "glass_overlap must be a real number, got '0.05' of type str"),
+    (lambda: prepare_gel(GelParameters(), ("10", "10", "10"), seed=0), TypeError,
+     "extent must be real numbers, got ('10', '10', '10')"),
+    (lambda: prepare_gel(GelParameters(), (10.0, 10.0, 10.0), seed=0,
+                         vacate_center=(True, False, False)), TypeError,
+     "vacate_center must be real numbers, got (True, False, False)"),
+    (lambda: prepare_gel(GelParameters(), (10.0, 10.0, 10.0), seed=-1), ValueError,
+     "seed must be a non-negative int, got -1"),
+    (lambda: prepare_gel(GelParameters(), (10.0, 10.0, 10.0), seed=np.bool_(True)), TypeError,
+     "seed must be an int, got np.True_"),
+    (lambda: GelParameters.from_dict({"E_gel": True}), ParameterError,
+     "GelParameters.E_gel must be a real number, got True of type bool"),
+    (lambda: GelParameters.from_dict({"spacing": "1.15"}), ParameterError,
+     "GelParameters.spacing must be a real number, got '1.15' of type str"),
+    # frozen_radius checks a and nu whatever the boundary
+    (lambda: frozen_radius(-1.0, 0.05), ValueError,
+     "a (biofilm radius) must be finite and >= 0 um, got -1.0"),
+    (lambda: frozen_radius(float("nan"), 0.05), ValueError,
+     "a (biofilm radius) must be finite and >= 0 um, got nan"),
+    (lambda: frozen_radius(3.0, 0.05, nu=float("nan"), boundary="elastic"), ValueError,
+     "nu (Poisson's ratio) must be in (-1, 0.5) (an isotropic elastic solid), got nan"),
+    (lambda: frozen_radius(3.0, "0.05"), TypeError,
+     "tolerance must be a real number, got '0.05' of type str"),
 ]
 
 
@@ -655,6 +696,67 @@ ERRORS = [
 def test_errors_name_argument_value_and_range(call, exc, message):
     with pytest.raises(exc, match="^" + re.escape(message) + "$"):
         call()
+
+
+def test_gel_parameters_accept_numpy_numbers():
+    p = GelParameters(E_gel=np.int64(20000), spacing=np.float32(1.25))
+    assert (p.E_gel, p.spacing) == (2e4, 1.25)
+    assert GelParameters.from_dict({"E_gel": np.float64(2e4), "spacing": 1.25}) == p
+
+
+def test_prepare_gel_accepts_numpy_numbers_bit_identically():
+    kw = dict(vacate_center=(0.5, 0.0, 0.0), vacate_radius=2.0, anchor_width=1.5, k_r=100.0)
+    ref = prepare_gel(GelParameters(), (8.0, 8.0, 8.0), seed=2, **kw)
+    net = prepare_gel(GelParameters(), np.array([8, 8, 8]), seed=np.int64(2),
+                      **{k: np.float32(v) if k != "vacate_center" else np.asarray(v)
+                         for k, v in kw.items()})
+    assert np.array_equal(net.positions, ref.positions)
+    assert np.array_equal(net.bonds, ref.bonds) and np.array_equal(net.anchored, ref.anchored)
+    assert np.array_equal(net.k_bond, ref.k_bond) and net.seed == 2
+
+
+@pytest.fixture(scope="module")
+def region_atoms(block):
+    """The block's gel spheres, then one cell in its vacated centre."""
+    from asefilm import BiofilmCalculator, make_cells
+    atoms = block.to_atoms() + make_cells([[0.0, 0.0, 0.0]], [[1.0, 0.0, 0.0]], 1.0)
+    atoms.calc = BiofilmCalculator(gel=block)
+    return atoms
+
+
+@pytest.mark.parametrize("boundary", ["fixed", "elastic"])
+@pytest.mark.parametrize("kw, exc, message", [
+    ({"nu": float("nan")}, ValueError,
+     "nu (Poisson's ratio) must be in (-1, 0.5) (an isotropic elastic solid), got nan"),
+    ({"nu": 0.6}, ValueError,
+     "nu (Poisson's ratio) must be in (-1, 0.5) (an isotropic elastic solid), got 0.6"),
+    ({"nu": -1.0}, ValueError,
+     "nu (Poisson's ratio) must be in (-1, 0.5) (an isotropic elastic solid), got -1.0"),
+    ({"nu": "0.2"}, TypeError, "nu (Poisson's ratio) must be a real number, got '0.2' of type str"),
+    ({"tolerance": "0.05"}, TypeError, "tolerance must be a real number, got '0.05' of type str"),
+    ({"tolerance": True}, TypeError, "tolerance must be a real number, got True of type bool"),
+    ({"margin": True}, TypeError, "margin must be a real number, got True of type bool"),
+    ({"ratio": "1.1"}, TypeError, "ratio must be a real number, got '1.1' of type str"),
+    ({"centre": (np.nan, 0.0, 0.0)}, ValueError,
+     "centre must be three finite coordinates (x, y, z) in um, got [nan, 0.0, 0.0]"),
+    ({"centre": ("0", "0", "0")}, TypeError, "centre must be real numbers, got ('0', '0', '0')"),
+])
+def test_active_region_rejects_bad_numbers(region_atoms, boundary, kw, exc, message):
+    kw = {"tolerance": 0.05, **kw}
+    with pytest.raises(exc, match="^" + re.escape(message) + "$"):
+        ActiveRegion(region_atoms, boundary=boundary, **kw)
+
+
+def test_active_region_elastic_springs_follow_a_valid_nu(region_atoms):
+    atoms = region_atoms.copy()
+    atoms.calc = region_atoms.calc
+    reg = ActiveRegion(atoms, np.float64(0.05), boundary="elastic", nu=np.float32(0.25))
+    assert reg.nu == 0.25
+    reg.update(atoms)
+    k = atoms.calc.gel_boundary.k
+    assert len(k) and np.all(np.isfinite(k)) and np.all(k > 0)
+    with pytest.raises(TypeError, match=r"^radius must be a real number, got True of type bool$"):
+        reg.update(atoms, radius=True)
 
 
 def test_network_argument_errors(block):

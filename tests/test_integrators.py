@@ -357,7 +357,8 @@ def test_implicit_failure_message():
     with pytest.raises(SimulationUnstable, match=r"^step 0 \(t = 0 s\): the implicit solve "
                        r"failed at dt = 1 s, the smallest step allowed \(min_timestep = "
                        r"0\.6 s\): the largest residual is [0-9.e+-]+ pN > ftol = 1e-14 pN "
-                       r"after 1 iterations\. Raise maxiter or ftol, or lower min_timestep\.$"):
+                       r"after 1 iterations \(largest residuals: agent \d \(cell id \d\) "
+                       r"[0-9.e+-]+ pN, .*\)\. Raise maxiter or ftol, or lower min_timestep\.$"):
         dyn.run(1)
     np.testing.assert_array_equal(atoms.positions, cluster().positions)
 

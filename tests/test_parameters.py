@@ -1,5 +1,6 @@
 import math
 
+import numpy as np
 import pytest
 
 from asefilm import ParameterError, Parameters, units
@@ -71,3 +72,30 @@ def test_unknown_names_are_errors():
         Parameters.from_dict({"foo": 1.0})
     with pytest.raises(TypeError):
         Parameters(E_0=1.0)
+
+
+@pytest.mark.parametrize("value, shown", [
+    (True, "True of type bool"),
+    ("500", "'500' of type str"),
+    ("abc", "'abc' of type str"),
+    (None, "None of type NoneType"),
+    ([1.0], "[1.0] of type list"),
+])
+def test_from_dict_checks_values_like_the_constructor(value, shown):
+    # from_dict used to call float(v) first: True became 1.0, "500" 500.0, and
+    # "abc", None, [1.0] gave bare float() errors that named no field
+    with pytest.raises(ParameterError) as exc:
+        Parameters.from_dict({"E0": value})
+    assert str(exc.value) == f"Parameters.E0 must be a real number, got {shown}"
+
+
+def test_numpy_numbers_are_real_numbers_but_numpy_bools_are_not():
+    p = Parameters(E0=np.int64(500), gamma_spread=np.float32(0.25), eta0=np.float64(3.0))
+    assert (p.E0, p.gamma_spread, p.eta0) == (500.0, 0.25, 3.0)
+    assert all(type(v) is float for v in p.to_dict().values())
+    assert Parameters.from_dict({"E0": np.int32(400)}) == Parameters(E0=400.0)
+    with pytest.raises(ParameterError, match=r"^Parameters.R must be a real number, got True"):
+        Parameters.from_dict({"R": True})
+    for bad in (np.bool_(True), np.array(500.0)):
+        with pytest.raises(ParameterError, match=r"^Parameters.E0 must be a real number, got "):
+            Parameters(E0=bad)

@@ -372,10 +372,14 @@ def test_contact_and_diagonal_preconditioners_reach_the_same_steps(scene):
                                preconditioner=pc)
         dyn.run_until(n_cells=3)
         out[pc] = (atoms.positions.copy(), dyn.nevaluations, dyn.get_time(), dyn.nsteps)
-    assert out["contacts"][3] == out["diagonal"][3]
     # the steps after a short one are sized by the largest move
     # (GROW_TARGET max_displacement / dmax): two converged states differ by
-    # ~1e-5 um (below), moves are ~0.1 um, so such a step differs by ~1e-4
+    # ~1e-5 um (below), moves are ~0.1 um, so such a step differs by ~1e-4;
+    # the count of steps is not continuous in them (a try whose largest move
+    # lies that close to max_displacement is kept by one and halved by the
+    # other: the G-II box of seed 3 takes 147 steps with one, 146 with the
+    # other, the times and states agreeing as below), so it may differ by one
+    assert abs(out["contacts"][3] - out["diagonal"][3]) <= 1
     np.testing.assert_allclose(out["contacts"][2], out["diagonal"][2], rtol=1e-4)
     # both solve each step to residual 1e-3 pN; contact stiffness >= 100 pN/um
     # bounds the difference of the converged states by ~1e-5 um per step,

@@ -155,18 +155,18 @@ def test_sandwiched_and_on_substrate_scenes():
     assert np.allclose(z[bottom], gp.R_gel - dstar, rtol=0, atol=1e-12)
     assert np.all(z[~bottom] >= gp.R_gel + BOTTOM_LAYER * gp.spacing)
     assert bottom.sum() > 0.2 * 16.0 * 16.0  # about 1/3 per um^2 of glass
-    # at rest: no force on the bottom layer, and the gel's energy is that of
-    # its adhesive contacts (the network is stress-free), E1 R^1/2 d*^5/2 -
-    # pi Sigma1 R (d* - e/2) each, e the adhesion width (the vacated half
-    # ball is centred on the footprint, R below the founder, so a sphere by
-    # the founder's end may touch it)
+    # at rest: no force on the gel (no sphere touches the founder, though
+    # the vacated half ball is centred on the footprint, R below the
+    # founder), and the gel's energy is that of its adhesive contacts (the
+    # network is stress-free), E1 R^1/2 d*^5/2 - pi Sigma1 R (d* - e/2)
+    # each, e the adhesion width
     onglass = BiofilmCalculator(calc.params, terms=["gel_bonds", "gel_angles",
                                                     "gel_substrate"], gel=calc.gel)
     gel_only = atoms.copy()
     gel_only.calc = onglass
     f = gel_only.get_forces()[:G]
     assert np.abs(f).max() < 1e-9
-    assert np.abs(atoms.get_forces()[:G][bottom]).max() < 1e-9
+    assert np.abs(atoms.get_forces()[:G]).max() < 1e-9
     p = calc.params
     e_contact = p.E1 * np.sqrt(gp.R_gel) * dstar**2.5 - np.pi * p.Sigma1 * gp.R_gel * (
         dstar - 0.5 * p.adhesion_width)
@@ -227,5 +227,143 @@ def test_bad_scene_input():
                                              r"pN/um\) = -1.0 is outside the allowed range "
                                              r"\[0.0, inf\)$"):
         Parameters(gamma_cg=-1.0)
-    with pytest.raises(TypeError, match=r"^seed must be an int, got 1.5$"):
+    with pytest.raises(TypeError, match=r"^seed must be a non-negative int, got 1.5$"):
         scenes.sandwiched(seed=1.5)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+@pytest.mark.parametrize("scene", ["embedded", "sandwiched"])
+def test_no_gel_sphere_overlaps_the_founder(scene, seed):
+    # G-II's vacated half ball is centred on the footprint, R below the
+    # founder's centre: spheres by the founder's ends overlapped it by up to
+    # 0.18 um (15 pN at t = 0, seed 2) before they were removed
+    if scene == "embedded":
+        atoms = scenes.embedded(seed=seed, gel_extent=12.0)
+    else:
+        atoms = scenes.sandwiched(seed=seed, gel_extent=(12.0, 12.0, 8.0))
+    calc = atoms.calc
+    G = calc.gel.n_particles
+    assert len(atoms) == G + 1
+    c = atoms.positions[G]
+    u = atoms.arrays["director"][G]
+    h = 0.5 * atoms.arrays["length"][G]
+    q = atoms.positions[:G] - c
+    s = np.clip(q @ u, -h, h)
+    surface = np.linalg.norm(q - s[:, None] * u, axis=1) - atoms.arrays["radius"][G] \
+        - atoms.arrays["radius"][:G]
+    assert surface.min() >= 0, surface.min()
+    gel_only = atoms.copy()
+    gel_only.calc = BiofilmCalculator(calc.params, terms=["cell_gel"], gel=calc.gel)
+    assert np.all(gel_only.get_forces()[G] == 0)
+    assert np.all(gel_only.calc.get_property("torques", gel_only)[G] == 0)
+    # the network is still stress-free and every sphere keeps a bond
+    net = calc.gel
+    assert np.all(np.bincount(net.bonds.ravel(), minlength=G) > 0)
+    assert np.abs(net.compute(net.positions)["forces"]).max() < 1e-9
+
+
+def _no_gel(monkeypatch):
+    import asefilm.gel
+
+    def boom(*a, **k):
+        raise AssertionError("the gel was prepared before the arguments were checked")
+    monkeypatch.setattr(asefilm.gel, "prepare_gel", boom)
+
+
+E, S = scenes.embedded, scenes.sandwiched
+
+
+@pytest.mark.parametrize("scene, kwargs, error, match", [
+    (E, dict(far_field=2), ValueError, r"^far_field must be None or a confinement-error bound "
+                                       r"in \(0, 1\), got 2$"),
+    (E, dict(far_field=float("nan")), ValueError, r"^far_field .* got nan$"),
+    (E, dict(far_field="0.05"), TypeError, r"^far_field .* got '0.05'$"),
+    (E, dict(far_field=True), TypeError, r"^far_field .* got True$"),
+    (S, dict(far_field=1.0), ValueError, r"^far_field .* got 1.0$"),
+    (E, dict(skin=-1), ValueError, r"^skin must be a real number in \(0, 2R\] = \(0, 1.6\] "
+                                   r"um, got -1$"),
+    (S, dict(skin=float("nan")), ValueError, r"^skin .* got nan$"),
+    (E, dict(skin=True), TypeError, r"^skin .* got True$"),
+    (S, dict(skin="0.4"), TypeError, r"^skin .* got '0.4'$"),
+    (S, dict(soft_cylinder=0.5), ValueError, r"^soft_cylinder must be None, a softening factor "
+                                             r">= 1 \(radius 20 um\) or a pair \(factor >= 1, "
+                                             r"radius > 0 um\), got 0.5$"),
+    (S, dict(soft_cylinder=(10,)), ValueError, r"^soft_cylinder .* got \(10,\)$"),
+    (S, dict(soft_cylinder=(10, 4, 99)), ValueError, r"^soft_cylinder .* got \(10, 4, 99\)$"),
+    (S, dict(soft_cylinder=(10, -3)), ValueError, r"^soft_cylinder .* got \(10, -3\)$"),
+    (S, dict(soft_cylinder=(10, float("nan"))), ValueError, r"^soft_cylinder .* got \(10, nan\)$"),
+    (S, dict(soft_cylinder=True), TypeError, r"^soft_cylinder .* got True$"),
+    (S, dict(soft_cylinder="10"), TypeError, r"^soft_cylinder .* got '10'$"),
+    (S, dict(soft_cylinder=(10, "4")), TypeError, r"^soft_cylinder .* got \(10, '4'\)$"),
+    (E, dict(E_gel="abc"), TypeError, r"^E_gel must be None or a real number \(Pa\), "
+                                      r"got 'abc'$"),
+    (S, dict(E_gel="2e4"), TypeError, r"^E_gel .* got '2e4'$"),
+    (E, dict(E_gel=True), TypeError, r"^E_gel .* got True$"),
+    (E, dict(E_gel=float("nan")), ParameterError, r"^GelParameters.E_gel"),
+    (E, dict(gel_extent="abc"), TypeError, r"^gel_extent must be a positive side in um or three "
+                                           r"sides \(Lx, Ly, Lz\), got 'abc'$"),
+    (E, dict(gel_extent=True), TypeError, r"^gel_extent .* got True$"),
+    (S, dict(gel_extent=(12, 12)), ValueError, r"^gel_extent .* got \(12, 12\)$"),
+    (S, dict(gel_extent=(12, 12, "8")), TypeError, r"^gel_extent .* got \(12, 12, '8'\)$"),
+    (E, dict(knockout=["gel"]), ValueError, r"^knockout must be one of \[None, 'gel'\], "
+                                            r"got \['gel'\]$"),
+    (S, dict(knockout={"gel": 1}), ValueError, r"^knockout must be one of \[None, 'substrate', "
+                                               r"'gel', 'both'\], got \{'gel': 1\}$"),
+    (E, dict(seed=-1), ValueError, r"^seed must be a non-negative int, got -1$"),
+    (S, dict(seed=1.5), TypeError, r"^seed must be a non-negative int, got 1.5$"),
+    (E, dict(seed=True), TypeError, r"^seed must be a non-negative int, got True$"),
+    (E, dict(far_field_boundary=["fixed"]), ValueError, r"^far_field_boundary must be"),
+    (S, dict(soft_cylinder=10.0), ValueError,
+     r"^soft_cylinder radius 20 um does not fit gel_extent \(12.0, 12.0, 8.0\) um: .*; "
+     r"allowed: radius < min\(Lx, Ly\)/2 - anchor_width = 4 um"),
+])
+def test_bad_gel_scene_arguments_are_refused_before_the_gel_is_prepared(
+        monkeypatch, scene, kwargs, error, match):
+    _no_gel(monkeypatch)
+    ext = 12.0 if scene is E else (12.0, 12.0, 8.0)
+    kw = dict(gel_extent=ext, **kwargs) if "gel_extent" not in kwargs else kwargs
+    with pytest.raises(error, match=match):
+        scene(**kw)
+
+
+@pytest.mark.parametrize("scene, kwargs, error, match", [
+    (scenes.free_growth, dict(seed=-1), ValueError, r"^seed must be a non-negative int, got -1$"),
+    (scenes.free_growth, dict(seed=1.5), TypeError, r"^seed must be a non-negative int, got 1.5$"),
+    (scenes.free_growth, dict(seed=True), TypeError,
+     r"^seed must be a non-negative int, got True$"),
+    (scenes.free_growth, dict(skin=True), TypeError, r"^skin must be a real number in"),
+    (scenes.free_growth, dict(skin="0.4"), TypeError, r"^skin .* got '0.4'$"),
+    (scenes.on_substrate, dict(seed=-1), ValueError, r"^seed must be a non-negative int"),
+    (scenes.on_substrate, dict(skin=2.0), ValueError, r"^skin .* got 2.0$"),
+    (scenes.on_substrate, dict(knockout=["substrate"]), ValueError,
+     r"^knockout must be one of \[None, 'substrate'\], got \['substrate'\]$"),
+])
+def test_bad_scene_arguments_name_themselves(scene, kwargs, error, match):
+    with pytest.raises(error, match=match):
+        scene(**kwargs)
+
+
+def test_the_default_soft_cylinder_needs_a_box_wider_than_44_um(monkeypatch):
+    # the paper's 20 um cylinder covered 91 % of the bonds of the default
+    # 36 um box, its anchored boundary layer included
+    _no_gel(monkeypatch)
+    with pytest.raises(ValueError, match=r"^soft_cylinder radius 20 um does not fit gel_extent "
+                                         r"\(36.0, 36.0, 36.0\) um: it would soften the "
+                                         r"anchored boundary layer \(width 2 um\); allowed: "
+                                         r"radius < min\(Lx, Ly\)/2 - anchor_width = 16 um, or "
+                                         r"lateral sides > 2 \(radius \+ anchor_width\) = 44 um$"):
+        scenes.sandwiched(seed=0, soft_cylinder=10.0)
+    with pytest.raises(ValueError, match=r"radius 6 um does not fit gel_extent \(16.0, 16.0"):
+        scenes.sandwiched(seed=0, gel_extent=(16.0, 16.0, 8.0), soft_cylinder=(10.0, 6.0))
+
+
+def test_far_field_and_moduli_take_numpy_scalars():
+    atoms = scenes.embedded(seed=np.int64(0), gel_extent=np.array([12.0, 12.0, 12.0]),
+                            far_field=np.float32(0.05), E_gel=np.float64(2e3),
+                            skin=np.float32(0.4))
+    assert atoms.calc.active_region is not None
+    assert atoms.info["far_field"] == pytest.approx(0.05, rel=1e-6)
+    assert atoms.info["E_gel"] == 2e3
+    soft = scenes.sandwiched(seed=0, gel_extent=(16.0, 16.0, 8.0),
+                             soft_cylinder=np.array([10.0, 4.0]))
+    assert soft.info["soft_cylinder"] == [10.0, 4.0]
