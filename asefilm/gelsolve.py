@@ -240,7 +240,9 @@ class GelOperator:
         blk = np.zeros((ng, 3, 3))
         for a in range(3):
             for b in range(3):
-                blk[:, a, b] = np.asarray(G[d[a::3], d[b::3]].diagonal()).ravel()
+                # pairwise fancy indexing: element (3i + a, 3i + b) of each
+                # sphere i (a .diagonal() here kept the first sphere's only)
+                blk[:, a, b] = np.asarray(G[d[a::3], d[b::3]]).ravel()
         self.blocks = blk
         # coarse space: trilinear interpolation from a regular grid
         H = float(coarse_spacing) * net.params.spacing

@@ -491,6 +491,12 @@ class H5MDWriter:
         terms = getattr(calc, "terms", None)
         if terms is not None:
             par.attrs["terms"] = json.dumps(list(terms))
+        gel = getattr(calc, "gel", None)
+        if gel is not None and hasattr(getattr(gel, "params", None), "to_dict"):
+            # the gel's parameters (E_gel, R_gel, spacing, ...) and extent (um)
+            par.attrs["gel"] = json.dumps(dict(gel.params.to_dict(),
+                                               extent=[float(e) for e in gel.extent]),
+                                          sort_keys=True)
         self._make_group("cells", CELL_ELEMENTS)
         self._make_observables()
         self._flush()
@@ -507,7 +513,8 @@ class H5MDWriter:
                         "meaning": meaning})
         doc.append({"name": "/parameters", "meaning": "attrs: model (JSON of "
                     "asefilm.Parameters.to_dict()), scene, seed (JSON), asefilm_version, "
-                    "dynamics, timestep (s), growth_speedup, noise, settings (JSON), terms"})
+                    "dynamics, timestep (s), growth_speedup, noise, settings (JSON), terms, gel (JSON "
+                    "of asefilm.gel.GelParameters.to_dict() and the extent in um; gel scenes)"})
         return doc
 
     def _dtype_of(self, kind):

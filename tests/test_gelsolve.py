@@ -34,6 +34,20 @@ def test_gel_operator_is_the_hessian_of_the_stress_free_network(angles):
                                          rng.choice(3 * len(moving), size=60, replace=False))
 
 
+def test_smoother_blocks_are_each_spheres_own_3x3_block():
+    """The block-Jacobi smoother inverts each moving sphere's own diagonal
+    block of the operator (a .diagonal() of the pairwise-indexed entries had
+    copied the first sphere's block to every sphere)."""
+    atoms = gel_only()
+    gel = atoms.calc.gel
+    moving = np.flatnonzero((atoms.arrays["species"] == GEL) & ~atoms.arrays["anchored"])
+    op = GelOperator(gel, atoms.positions, moving, drag=1.0, angles=False)
+    G = op.G.toarray()
+    want = np.array([G[3 * i:3 * i + 3, 3 * i:3 * i + 3] for i in range(len(moving))])
+    np.testing.assert_array_equal(op.blocks, want)
+    assert not np.allclose(want, want[0])  # the spheres' blocks differ
+
+
 def test_gel_operator_on_the_glass_is_the_hessian_of_the_adhered_network():
     """G-II at rest: the bottom layer on the glass at the adhesive
     equilibrium, bonds at their rest lengths.  The operator that the implicit
@@ -264,8 +278,11 @@ def test_coarse_correction_holds_the_contacts_in_a_soft_gel(monkeypatch):
 def test_multigrid_reaches_the_steps_of_the_contact_block_in_fewer_evaluations():
     out = {pc: scene_at(3, pc) for pc in ("multigrid", "contacts")}
     (a1, d1), (a2, d2) = out["multigrid"], out["contacts"]
-    # the same horizon (to the rounding of the steps' sum)
-    assert d1.get_time() == pytest.approx(d2.get_time(), rel=1e-13, abs=0)
+    # the same horizon: the step before a division ends 1e-9 of itself short
+    # of it (ImplicitDynamics.step), so runs whose steps differ (the aimed
+    # steps follow the largest moves, which differ by ~1e-4) agree to 1e-9 of
+    # a step of at most 30 s
+    assert d1.get_time() == pytest.approx(d2.get_time(), rel=0, abs=1e-9 * 30.0)
     # both solve each step to 1e-3 pN against stiffnesses >= 100 pN/um
     # (as test_preconditioner: ~1e-5 um per step over ~100 steps)
     np.testing.assert_allclose(a1.positions, a2.positions, atol=2e-3)

@@ -753,3 +753,15 @@ def test_repair_drops_a_frame_cut_mid_write(tmp_path):
     np.testing.assert_allclose(atoms.positions, dyn.atoms.positions, rtol=F32)
     with pytest.raises(FileNotFoundError):
         repair(str(tmp_path / "none.h5"))
+
+
+def test_a_gel_scene_file_holds_the_gel_parameters(tmp_path):
+    from asefilm import scenes
+    atoms = scenes.embedded(seed=0, gel_extent=10.0, E_gel=3e3)
+    dyn = OverdampedDynamics(atoms, timestep=0.5, seed=0, growth_speedup=1e3)
+    p = str(tmp_path / "gi.h5")
+    H5MDWriter(p, dyn).close()
+    with h5py.File(p, "r") as f:
+        gel = json.loads(f["parameters"].attrs["gel"])
+    assert gel == dict(atoms.calc.gel.params.to_dict(), extent=[10.0, 10.0, 10.0])
+    assert gel["E_gel"] == 3e3
