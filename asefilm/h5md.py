@@ -212,6 +212,18 @@ def check_layout(f: h5py.File, path) -> dict:
     return {"n_frames": T, "n_slots": N, "elements": tuple(names), "gel": gel}
 
 
+def _existing_hdf5(path):
+    """``os.fspath(path)`` of an existing HDF5 file, else FileNotFoundError or
+    TrajectoryError."""
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"no such trajectory file: {path!r}")
+    if not h5py.is_hdf5(path):
+        raise TrajectoryError(f"{path}: not an HDF5 file (no HDF5 signature); expected an "
+                              f"asefilm H5MD trajectory")
+    return path
+
+
 @contextmanager
 def open_checked(path):
     """Open ``path`` read-only after checking it is an asefilm H5MD file.
@@ -219,12 +231,7 @@ def open_checked(path):
     Yields ``(h5py.File, layout)`` with ``layout`` from :func:`check_layout`.
     Raises :class:`FileNotFoundError` or :class:`TrajectoryError`.
     """
-    path = os.fspath(path)
-    if not os.path.exists(path):
-        raise FileNotFoundError(f"no such trajectory file: {path!r}")
-    if not h5py.is_hdf5(path):
-        raise TrajectoryError(f"{path}: not an HDF5 file (no HDF5 signature); expected an "
-                              f"asefilm H5MD trajectory")
+    path = _existing_hdf5(path)
     try:
         f = h5py.File(path, "r")
     except OSError as exc:
@@ -297,12 +304,7 @@ def repair(path) -> int:
     Returns the number of complete frames.  (A writer that resumes the file,
     ``H5MDWriter(path, dyn, mode="a")``, does the same; the readers already
     skip a frame whose step was not written.)"""
-    path = os.fspath(path)
-    if not os.path.exists(path):
-        raise FileNotFoundError(f"no such trajectory file: {path!r}")
-    if not h5py.is_hdf5(path):
-        raise TrajectoryError(f"{path}: not an HDF5 file (no HDF5 signature); expected an "
-                              f"asefilm H5MD trajectory")
+    path = _existing_hdf5(path)
     with h5py.File(path, "r+") as f:
         _repair_frames(f)
         layout = check_layout(f, path)
