@@ -23,12 +23,11 @@ them distinct types; the truth is ``species``.
 """
 from __future__ import annotations
 
-import numbers
 
 import numpy as np
 from ase import Atoms
 
-from .parameters import Parameters
+from .parameters import Parameters, check_seed, is_real
 
 __all__ = ["CELL", "GEL", "make_cells", "cell_mask", "validate_agents",
            "ARRAY_SPECS", "cell_volumes", "endpoints"]
@@ -128,11 +127,8 @@ def make_cells(positions, directors, lengths, params: Parameters | None = None, 
     params = Parameters() if params is None else params
     if not isinstance(params, Parameters):
         raise TypeError(f"params must be asefilm.Parameters, got {type(params).__name__}")
-    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)):
-        raise TypeError(f"seed must be an int, got {seed!r}")
-    if seed < 0:
-        raise ValueError(f"seed must be a non-negative int, got {seed!r}")
-    if isinstance(time, (bool, np.bool_)) or not isinstance(time, numbers.Real):
+    check_seed(seed)
+    if not is_real(time):
         raise TypeError(f"time must be a real number (s), got {time!r}")
     if not np.isfinite(time):
         raise ValueError(f"time must be finite (s), got {float(time)!r}")

@@ -46,7 +46,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import numbers
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -57,7 +56,7 @@ from .kernels import gel as _gel_kernels
 from .kernels.gel import (angle_values, bond_forces, bond_lengths, build_angles,
                           group_angles, pack_angles, pack_bounds, pack_values,
                           relax_soft_spheres, term_bounds)
-from .parameters import ParameterError, RangeChecked, _meta
+from .parameters import ParameterError, RangeChecked, _meta, check_seed, is_real
 
 __all__ = ["GelParameters", "GelNetwork", "Cylinder", "prepare_gel",
            "biaxial_compression", "bond_stiffness_for", "MODULUS_CALIBRATION",
@@ -527,7 +526,7 @@ class GelNetwork:
 def _number(name, value):
     """``value`` as a float; a bool, a string or anything but a real number
     (``numbers.Real``, numpy scalars included) is a TypeError naming ``name``."""
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+    if not is_real(value):
         raise TypeError(f"{name} must be a real number, got {value!r} "
                         f"of type {type(value).__name__}")
     return float(value)
@@ -543,15 +542,6 @@ def _numbers(name, value):
     if a is None or a.dtype.kind not in "iuf":
         raise TypeError(f"{name} must be real numbers, got {value!r}")
     return a.astype(float)
-
-
-def _seed(seed):
-    """``seed`` as a non-negative int (a bool, a float or a negative int is an error)."""
-    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)):
-        raise TypeError(f"seed must be an int, got {seed!r}")
-    if seed < 0:
-        raise ValueError(f"seed must be a non-negative int, got {seed!r}")
-    return seed
 
 
 def _extent(extent, params):
@@ -633,7 +623,7 @@ def prepare_gel(params: GelParameters | None = None, extent=(20.0, 20.0, 20.0), 
     params = GelParameters() if params is None else params
     if not isinstance(params, GelParameters):
         raise TypeError(f"params must be GelParameters, got {type(params).__name__}")
-    _seed(seed)
+    check_seed(seed)
     e = _extent(extent, params)
     if shape not in ("sphere", "hemisphere"):
         raise ValueError(f"shape must be 'sphere' or 'hemisphere', got {shape!r}")

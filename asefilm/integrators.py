@@ -790,11 +790,18 @@ class ImplicitDynamics(_Scheme):
         (a translation plus the lever arm times the rotation angle, an upper bound)."""
         return self._largest_move(qt, qr, sysd) > self.max_displacement
 
-    def _largest_move(self, qt, qr, sysd):
+    @staticmethod
+    def _moves(qt, qr, sysd):
+        """Largest move (um) of a point of each movable agent: its translation
+        plus the lever arm times its rotation angle (an upper bound)."""
         move = np.sqrt(np.einsum("ij,ij->i", qt, qt))  # per movable agent
         rot = sysd["lever"] * np.sqrt(np.einsum("ij,ij->i", qr, qr))
         if len(rot):
             move[sysd["tpos"][sysd["irot"]]] += rot  # every rotating cell translates too
+        return move
+
+    def _largest_move(self, qt, qr, sysd):
+        move = self._moves(qt, qr, sysd)
         return float(move.max()) if len(move) else 0.0
 
     def _worst_agents(self, q, sysd, x0, u0, E0, residual, count=3):
@@ -804,8 +811,6 @@ class ImplicitDynamics(_Scheme):
         if q is None or sysd is None:
             return ""
         nt = sysd["nt"]
-        qt = q[:nt].reshape(-1, 3)
-        qr = q[nt:].reshape(-1, 3)
         imov, irot, tpos = sysd["imov"], sysd["irot"], sysd["tpos"]
         if residual:
             out = self._objective(q, sysd, x0, u0, E0)
@@ -818,9 +823,7 @@ class ImplicitDynamics(_Scheme):
                 value[tpos[irot]] = np.maximum(value[tpos[irot]], rr)
             what, unit = "residual", "pN"
         else:
-            value = np.sqrt(np.einsum("ij,ij->i", qt, qt))
-            if len(irot):
-                value[tpos[irot]] += sysd["lever"] * np.sqrt(np.einsum("ij,ij->i", qr, qr))
+            value = self._moves(q[:nt].reshape(-1, 3), q[nt:].reshape(-1, 3), sysd)
             what, unit = "move", "um"
         if not len(value):
             return ""

@@ -29,6 +29,23 @@ def _meta(unit, doc, low=None, high=None, low_open=True, high_open=True):
             "low_open": low_open, "high_open": high_open}
 
 
+def is_real(value) -> bool:
+    """Whether ``value`` is one real number: ``numbers.Real`` (Python and
+    numpy ints and floats), never a bool (``np.bool_`` is no Real), a string
+    or an array.  The input checks of the package share it."""
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
+
+
+def check_seed(seed, kind="an int"):
+    """``seed`` as an int >= 0: a TypeError (``seed must be <kind>``) for a
+    bool, a float or any non-integer, a ValueError for a negative one."""
+    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral):
+        raise TypeError(f"seed must be {kind}, got {seed!r}")
+    if seed < 0:
+        raise ValueError(f"seed must be a non-negative int, got {seed!r}")
+    return int(seed)
+
+
 class RangeChecked:
     """Validation and serialisation shared by the parameter dataclasses.
 
@@ -46,8 +63,7 @@ class RangeChecked:
         cls = type(self).__name__
         for f in fields(self):
             v = getattr(self, f.name)
-            # numbers.Real covers numpy scalars; np.bool_ is not one, bool is
-            if isinstance(v, bool) or not isinstance(v, numbers.Real):
+            if not is_real(v):
                 raise ParameterError(
                     f"{cls}.{f.name} must be a real number, got {v!r} "
                     f"of type {type(v).__name__}")

@@ -45,13 +45,12 @@ on the glass, where the measured error is larger).
 from __future__ import annotations
 
 import math
-import numbers
 
 import numpy as np
 
 from .agents import make_cells
 from .calculator import BiofilmCalculator
-from .parameters import Parameters
+from .parameters import Parameters, check_seed, is_real
 
 __all__ = ["free_growth", "on_substrate", "embedded", "sandwiched", "LateralCompression",
            "DEFAULT_GEL_EXTENT", "KNOCKOUTS", "SOFT_CYLINDER_RADIUS"]
@@ -75,22 +74,13 @@ def _params(params):
 
 
 def _seed(seed):
-    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)):
-        raise TypeError(f"seed must be a non-negative int, got {seed!r}")
-    if seed < 0:
-        raise ValueError(f"seed must be a non-negative int, got {seed!r}")
-    return int(seed)
-
-
-def _is_real(value):
-    # numbers.Real covers Python and numpy ints and floats; never a bool or a string
-    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
+    return check_seed(seed, "a non-negative int")
 
 
 def _real(name, value, allowed, ok=None):
     """``float(value)`` for a real number ``value`` with ``ok(value)``; else an
     error naming ``name``, the value and ``allowed``."""
-    if not _is_real(value):
+    if not is_real(value):
         raise TypeError(f"{name} must be {allowed}, got {value!r}")
     v = float(value)
     if ok is not None and not ok(v):
@@ -124,7 +114,7 @@ def _soft_cylinder(soft_cylinder):
         v = [soft_cylinder, SOFT_CYLINDER_RADIUS]
     if not isinstance(v, list) or len(v) != 2:
         raise ValueError(f"soft_cylinder must be {allowed}, got {soft_cylinder!r}")
-    if not all(_is_real(x) for x in v):
+    if not all(is_real(x) for x in v):
         raise TypeError(f"soft_cylinder must be {allowed}, got {soft_cylinder!r}")
     factor, radius = float(v[0]), float(v[1])
     if not (math.isfinite(factor) and factor >= 1 and math.isfinite(radius) and radius > 0):
@@ -214,7 +204,7 @@ def _extent3(gel_extent, name="gel_extent"):
         v = gel_extent
     v = v if isinstance(v, list) else [v]
     # a string, a bool or a nested sequence is no length
-    if not all(_is_real(x) for x in v):
+    if not all(is_real(x) for x in v):
         raise TypeError(f"{name} must be {allowed}, got {gel_extent!r}")
     e = np.asarray(v * 3 if len(v) == 1 else v, float)
     if e.shape != (3,) or not np.all(np.isfinite(e)) or np.any(e <= 0):
