@@ -319,10 +319,6 @@ def growth_horizon(scene, seeds, gel_extent, E_gel, target, dt_sample):
     return dt_sample * np.arange(N.shape[1]), N
 
 
-class _Timeout(Exception):
-    pass
-
-
 def sample(dyn, frames, scale):
     """Per-cell frame data and mean stress of the current state."""
     from asefilm.analysis import _core
@@ -357,21 +353,17 @@ def run_one(setting, scene, seed, grid, gel_extent, E_gel, stress_per_speedup, m
     n, pk, tk = sample(dyn, frames, scale)
     N.append(n), p.append(pk), te.append(tk)
     wall, status = 0.0, "ok"
-    cb = None
-    if max_wall:
-        t_start = time.perf_counter()
+    t_start = time.perf_counter()
 
-        def cb(_dyn):
-            if time.perf_counter() - t_start > max_wall:
-                raise _Timeout
+    def past_max_wall(_dyn):  # True stops run_until after the step
+        return bool(max_wall) and time.perf_counter() - t_start > max_wall
     for t in grid[1:]:
         t0 = time.perf_counter()
         try:
-            dyn.run_until(time=float(t), callback=cb)
+            if dyn.run_until(time=float(t), callback=past_max_wall) == "callback":
+                status = f"timed out after {max_wall:g} s at t = {dyn.time:.0f} s"
         except SimulationUnstable as exc:
             status = f"unstable: {str(exc).split(';')[0]}"
-        except _Timeout:
-            status = f"timed out after {max_wall:g} s at t = {dyn.time:.0f} s"
         wall += time.perf_counter() - t0
         if status != "ok":
             break
